@@ -1,0 +1,53 @@
+"""Named errors. Each carries enough context (file, scene, field) to act on without a debugger."""
+
+from __future__ import annotations
+
+
+class ClearDataError(Exception):
+    """Base class of every error this toolkit raises on purpose."""
+
+
+class SchemaError(ClearDataError):
+    """A table does not match its declared schema in ``schemas/``."""
+
+
+class ShapeError(ClearDataError):
+    """An array field has the wrong shape or holds non-finite values."""
+
+
+class LogFormatError(ClearDataError):
+    """A NAVSIM log pickle is unreadable or a frame breaks the format (names file, frame, field)."""
+
+    def __init__(self, path: str, message: str, frame_token: str | None = None, field: str | None = None):
+        self.path, self.frame_token, self.field = str(path), frame_token, field
+        where = self.path
+        if frame_token is not None:
+            where += f", frame {frame_token}"
+        if field is not None:
+            where += f", field {field!r}"
+        super().__init__(f"{where}: {message}")
+
+
+class MapError(ClearDataError):
+    """A map location is missing or its GeoPackage breaks the nuPlan layout."""
+
+
+class NoDataError(ClearDataError):
+    """A stage found nothing to work on (zero logs, zero scenes)."""
+
+
+class CandidateError(ClearDataError):
+    """Candidate trajectories handed to the scorer are malformed; lists the offending rows."""
+
+    def __init__(self, message: str, rows: list[str]):
+        self.rows = rows
+        shown = "\n  ".join(rows[:20]) + ("\n  …" if len(rows) > 20 else "")
+        super().__init__(f"{message} ({len(rows)} rows):\n  {shown}")
+
+
+class SceneError(ClearDataError):
+    """A scene cannot be processed by a stage (e.g. its route is not on the map)."""
+
+    def __init__(self, scene_token: str, message: str):
+        self.scene_token = scene_token
+        super().__init__(f"scene {scene_token}: {message}")

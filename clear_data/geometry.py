@@ -1,0 +1,103 @@
+"""SE(2) and box geometry shared by every stage. Pure numpy, float64, batched over leading axes.
+
+Conventions follow NAVSIM/nuPlan exactly (see ../shared/spec): headings wrap with ``atan2`` in
+NAVSIM code and with ``principal_value`` in nuPlan code; the two differ only at ±π.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# nuPlan Chrysler Pacifica (vehicle_parameters.py). Metres.
+EGO_WIDTH = 2.297
+EGO_LENGTH = 5.176
+EGO_FRONT_LENGTH = 4.049
+EGO_REAR_LENGTH = 1.127
+EGO_WHEEL_BASE = 3.089
+EGO_HALF_LENGTH = EGO_LENGTH / 2.0
+EGO_HALF_WIDTH = EGO_WIDTH / 2.0
+EGO_REAR_AXLE_TO_CENTER = EGO_HALF_LENGTH - EGO_REAR_LENGTH  # 1.461
+
+
+def wrap(angle):
+    """NAVSIM's heading wrap, ``atan2(sin, cos)`` in [-π, π]."""
+    return np.arctan2(np.sin(angle), np.cos(angle))
+
+
+def principal_value(angle):
+    """nuPlan's heading wrap, ``((a + π) mod 2π) − π`` in [-π, π)."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def yaw_from_quaternion(q) -> np.ndarray:
+    """pyquaternion ``yaw_pitch_roll[0]`` of (w, x, y, z) quaternions.  (..., 4) → (...)
+
+    Like pyquaternion, a quaternion is normalised only when its squared norm is off 1 by ≥ 1e-14.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    sum_sq = np.sum(q * q, axis=-1, keepdims=True)
+    unit = np.abs(1.0 - sum_sq) < 1e-14
+    q = np.where(unit | (sum_sq <= 0), q, q / np.sqrt(np.where(sum_sq > 0, sum_sq, 1.0)))
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.arctan2(2.0 * (w * z - x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def absolute_to_relative(poses, origin) -> np.ndarray:
+    """Global poses (..., 3) in the frame of ``origin`` (..., 3) (pdm_geometry_utils)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    origin = np.asarray(origin, dtype=np.float64)
+    dx = poses[..., 0] - origin[..., 0]
+    dy = poses[..., 1] - origin[..., 1]
+    c, s = np.cos(origin[..., 2]), np.sin(origin[..., 2])
+    dh = poses[..., 2] - origin[..., 2]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, np.arctan2(np.sin(dh), np.cos(dh))], axis=-1)
+
+
+def relative_to_absolute(poses, origin) -> np.ndarray:
+    """Ego-frame poses (..., 3) → global with homogeneous matrices, as nuPlan's ``relative_to_absolute_poses``.
+
+    ``T_abs = T(origin) @ T(rel)``; heading = ``atan2(T[1,0], T[0,0])``.  origin: (3,) or broadcastable.
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    origin = np.asarray(origin, dtype=np.float64)
+    co, so = np.cos(origin[..., 2]), np.sin(origin[..., 2])
+    cr, sr = np.cos(poses[..., 2]), np.sin(poses[..., 2])
+    # entries of T(o) @ T(r); the matrix product order matters for the last bits
+    r00 = co * cr + (-so) * sr
+    r10 = so * cr + co * sr
+    x = co * poses[..., 0] + (-so) * poses[..., 1] + origin[..., 0]
+    y = so * poses[..., 0] + co * poses[..., 1] + origin[..., 1]
+    return np.stack([x, y, np.arctan2(r10, r00)], axis=-1)
+
+
+def rotate(xy, heading) -> np.ndarray:
+    """Rotate (..., 2) vectors counter-clockwise by ``heading`` (...)."""
+    xy = np.asarray(xy, dtype=np.float64)
+    c, s = np.cos(heading), np.sin(heading)
+    return np.stack([xy[..., 0] * c - xy[..., 1] * s, xy[..., 0] * s + xy[..., 1] * c], axis=-1)
+
+
+def box_corners(x, y, heading, length, width) -> np.ndarray:
+    """Corners FL, RL, RR, FR of oriented boxes (nuPlan ``OrientedBox.geometry`` order).  → (..., 4, 2)"""
+    x, y, heading = (np.asarray(a, dtype=np.float64) for a in (x, y, heading))
+    hl = np.asarray(length, dtype=np.float64) / 2.0
+    hw = np.asarray(width, dtype=np.float64) / 2.0
+    c, s = np.cos(heading), np.sin(heading)
+    cl, sl = np.cos(heading + np.pi / 2.0), np.sin(heading + np.pi / 2.0)
+    lon = np.array([1.0, -1.0, -1.0, 1.0])
+    lat = np.array([1.0, 1.0, -1.0, -1.0])
+    dl = lon * hl[..., None]  # (..., 4)
+    dw = lat * hw[..., None]
+    cx = x[..., None] + dl * c[..., None] + dw * cl[..., None]
+    cy = y[..., None] + dl * s[..., None] + dw * sl[..., None]
+    return np.stack([cx, cy], axis=-1)
+
+
+def ego_center(rear_axle) -> np.ndarray:
+    """Footprint centre of rear-axle poses (..., ≥3) → (..., 2)."""
+    rear_axle = np.asarray(rear_axle, dtype=np.float64)
+    h = rear_axle[..., 2]
+    return np.stack(
+        [rear_axle[..., 0] + EGO_REAR_AXLE_TO_CENTER * np.cos(h), rear_axle[..., 1] + EGO_REAR_AXLE_TO_CENTER * np.sin(h)],
+        axis=-1,
+    )

@@ -1,0 +1,93 @@
+"""Run one task per shard, in parallel, with a progress bar; failures are recorded, not fatal.
+
+A task is a picklable callable returning a :class:`ShardResult`. Named toolkit errors
+(``ClearDataError``) become failed results with their message; anything else is a bug and
+propagates.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Sequence
+
+from tqdm.auto import tqdm
+
+from clear_data.errors import ClearDataError
+
+
+@dataclass
+class ShardResult:
+    shard: str
+    status: str  # "done" | "skipped" | "failed"
+    rows: dict[str, int] = field(default_factory=dict)
+    error: str | None = None
+    seconds: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class JobSummary:
+    stage: str
+    results: list[ShardResult]
+    seconds: float
+
+    @property
+    def failed(self) -> list[ShardResult]:
+        return [r for r in self.results if r.status == "failed"]
+
+    def count(self, status: str) -> int:
+        return sum(r.status == status for r in self.results)
+
+    def rows(self, table: str) -> int:
+        return sum(r.rows.get(table, 0) for r in self.results)
+
+    def render(self, tables: Sequence[str] = ()) -> str:
+        lines = [
+            f"{self.stage}: {len(self.results)} shards in {self.seconds:.1f} s — "
+            f"{self.count('done')} written, {self.count('skipped')} already complete, {len(self.failed)} failed"
+        ]
+        for table in tables:
+            lines.append(f"  {table}: {self.rows(table)} rows written")
+        for r in self.failed:
+            lines.append(f"  FAILED {r.shard}: {r.error}")
+        return "\n".join(lines)
+
+
+def guarded(task: Callable[..., ShardResult], shard: str, *args) -> ShardResult:
+    start = time.perf_counter()
+    try:
+        result = task(shard, *args)
+    except ClearDataError as exc:
+        result = ShardResult(shard, "failed", error=str(exc))
+    result.seconds = time.perf_counter() - start
+    return result
+
+
+def run_shards(
+    stage: str,
+    task: Callable[..., ShardResult],
+    shards: Iterable[str],
+    *args,
+    workers: int = 1,
+    unit: str = "shard",
+    progress: bool = True,
+) -> JobSummary:
+    """Run ``task(shard, *args)`` for every shard; results come back in shard order."""
+    shards = list(shards)
+    start = time.perf_counter()
+    bar = tqdm(total=len(shards), desc=stage, unit=unit, disable=not progress, dynamic_ncols=True)
+    results: dict[str, ShardResult] = {}
+    if workers <= 1 or len(shards) <= 1:
+        for shard in shards:
+            results[shard] = guarded(task, shard, *args)
+            bar.update()
+    else:
+        from joblib import Parallel, delayed
+
+        parallel = Parallel(n_jobs=workers, return_as="generator_unordered", backend="loky")
+        for result in parallel(delayed(guarded)(task, s, *args) for s in shards):
+            results[result.shard] = result
+            bar.update()
+    bar.close()
+    return JobSummary(stage, [results[s] for s in shards], time.perf_counter() - start)

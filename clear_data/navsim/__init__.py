@@ -1,0 +1,1 @@
+"""The NAVSIM/OpenScene source adapter: log pickles → checked records → ingest tables."""

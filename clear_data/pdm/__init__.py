@@ -1,0 +1,1 @@
+"""NAVSIM PDM score, reimplemented batched: metric cache, PDM-Closed, simulator, metrics, aggregation."""

@@ -1,0 +1,1 @@
+"""Declared Arrow schemas of every table, one TOML file per table (read by ``clear_data.tables``)."""

@@ -1,0 +1,31 @@
+"""Shared fixtures. Anything under ../shared is optional: tests that need it skip cleanly."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+SET_A = SHARED / "conformance" / "set_a"
+
+
+@pytest.fixture(scope="session")
+def set_a() -> Path:
+    if not (SET_A / "expected.parquet").is_file():
+        pytest.skip("../shared/conformance/set_a not available")
+    return SET_A
+
+
+@pytest.fixture(scope="session")
+def set_a_dataset(set_a, tmp_path_factory):
+    """The conformance logs and maps ingested once per test session."""
+    from pipelines.ingest import IngestConfig, run
+
+    out = tmp_path_factory.mktemp("set_a_dataset")
+    summary = run(IngestConfig(set_a / "navsim_logs", set_a / "maps", out, progress=False))
+    assert not summary.failed, summary.render()
+    from clear_data.tables import Dataset
+
+    return Dataset(out)
