@@ -29,3 +29,24 @@ def set_a_dataset(set_a, tmp_path_factory):
     from clear_data.tables import Dataset
 
     return Dataset(out)
+
+
+@pytest.fixture(scope="session")
+def world(tmp_path_factory) -> Path:
+    """A small synthetic NAVSIM-format world (real GeoPackage maps + log pickles)."""
+    from pipelines.synth import SynthConfig, run
+
+    out = tmp_path_factory.mktemp("world")
+    run(SynthConfig(out=out, logs=3, seed=7))
+    return out
+
+
+@pytest.fixture(scope="session")
+def world_dataset(world, tmp_path_factory):
+    from clear_data.tables import Dataset
+    from pipelines.ingest import IngestConfig, run
+
+    out = tmp_path_factory.mktemp("world_dataset")
+    summary = run(IngestConfig(world / "navsim_logs", world / "maps", out, progress=False))
+    assert not summary.failed, summary.render()
+    return Dataset(out)

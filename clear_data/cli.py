@@ -1,0 +1,130 @@
+"""``clear-data`` command line. Parsing lives here only; every subcommand calls a ``pipelines`` job."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from clear_data.errors import ClearDataError
+
+
+def _add_synth(sub):
+    p = sub.add_parser("synth", help="write a synthetic NAVSIM-format world (maps + log pickles)")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--logs", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_synth)
+
+
+def _synth(args) -> int:
+    from pipelines.synth import SynthConfig, run
+
+    summary = run(SynthConfig(out=args.out, logs=args.logs, seed=args.seed))
+    print(summary)
+    return 0
+
+
+def _add_ingest(sub):
+    p = sub.add_parser("ingest", help="NAVSIM logs + nuPlan maps → parquet tables")
+    p.add_argument("--navsim-logs", type=Path, required=True, help="searched recursively for *.pkl")
+    p.add_argument("--maps-root", type=Path, required=True, help="folder holding nuplan-maps-v1.0.json")
+    p.add_argument("--out", type=Path, required=True, help="dataset directory")
+    p.add_argument("--split", default=None, help="split name (default: each log's folder name)")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--frame-interval", type=int, default=1, help="scene window stride in frames (NAVSIM navtrain/navtest: 1)")
+    p.add_argument("--tokens", type=Path, default=None, help="file with one scene token per line to keep")
+    p.set_defaults(func=_ingest)
+
+
+def _ingest(args) -> int:
+    from clear_data.navsim.scenes import SceneFilter
+    from pipelines.ingest import LOG_TABLES, IngestConfig, run
+
+    tokens = None
+    if args.tokens is not None:
+        tokens = frozenset(t.strip() for t in args.tokens.read_text().split() if t.strip())
+    config = IngestConfig(args.navsim_logs, args.maps_root, args.out, args.split, args.workers,
+                          SceneFilter(frame_interval=args.frame_interval, tokens=tokens))
+    summary = run(config)
+    print(summary.render(LOG_TABLES))
+    return 1 if summary.failed else 0
+
+
+def _add_sql(sub):
+    p = sub.add_parser("sql", help="run SQL over the dataset's tables (duckdb views)")
+    p.add_argument("--dataset", type=Path, required=True)
+    p.add_argument("query")
+    p.add_argument("--format", choices=("table", "csv", "json"), default="table")
+    p.add_argument("--max-rows", type=int, default=50)
+    p.set_defaults(func=_sql)
+
+
+def _sql(args) -> int:
+    import polars as pl
+
+    from clear_data.tables import Dataset
+    from clear_data.tables.sql import query
+
+    frame = pl.from_arrow(query(Dataset(args.dataset), args.query))
+    if args.format == "csv":
+        sys.stdout.write(frame.write_csv())
+    elif args.format == "json":
+        sys.stdout.write(frame.write_json() + "\n")
+    else:
+        with pl.Config(tbl_rows=args.max_rows, tbl_cols=-1, fmt_str_lengths=40, tbl_width_chars=160):
+            print(frame)
+    return 0
+
+
+def _add_info(sub):
+    p = sub.add_parser("info", help="tables, schemas and row counts of a dataset")
+    p.add_argument("--dataset", type=Path, required=True)
+    p.set_defaults(func=_info)
+
+
+def _info(args) -> int:
+    from clear_data.tables import Dataset
+    from clear_data.tables.info import describe
+
+    print(describe(Dataset(args.dataset)))
+    return 0
+
+
+def _add_demo(sub):
+    p = sub.add_parser("demo", help="synthesize a small world and run every stage on it")
+    p.add_argument("--out", type=Path, default=Path("demo_out"))
+    p.add_argument("--logs", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2)
+    p.set_defaults(func=_demo)
+
+
+def _demo(args) -> int:
+    from pipelines.demo import DemoConfig, run
+
+    return run(DemoConfig(out=args.out, logs=args.logs, seed=args.seed, workers=args.workers))
+
+
+SUBCOMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="clear-data", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in SUBCOMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ClearDataError as exc:
+        print(f"clear-data {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

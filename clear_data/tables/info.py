@@ -1,0 +1,28 @@
+"""Human-readable description of a dataset: tables, declared schemas, row counts."""
+
+from __future__ import annotations
+
+import pyarrow.parquet as pq
+
+from clear_data.tables.io import Dataset
+from clear_data.tables.schema import load_schema
+
+
+def describe(dataset: Dataset) -> str:
+    manifest = dataset.manifest()
+    lines = [f"dataset {dataset.root}  (code {manifest.get('code_version', '?')})"]
+    for table in dataset.present_tables():
+        schema = load_schema(table)
+        files = dataset.files(table)
+        rows = sum(pq.read_metadata(p).num_rows for p in files)
+        dataset.scan(table)  # raises if any shard drifted from its schema
+        parts = f", partitioned by {', '.join(schema.partition_by)}" if schema.partition_by else ""
+        lines.append(f"\n{table}  v{schema.version}: {rows} rows in {len(files)} shards{parts}")
+        if schema.doc:
+            lines.append(f"  {schema.doc}")
+        for f in schema.fields:
+            unit = f" [{f.unit}]" if f.unit else ""
+            shape = f" shape {tuple('*' if d is None else d for d in f.shape)}" if f.shape else ""
+            null = " nullable" if f.nullable else ""
+            lines.append(f"  {f.name:<28} {str(f.type):<26}{unit}{shape}{null}  {f.doc}".rstrip())
+    return "\n".join(lines)
