@@ -106,7 +106,45 @@ def _demo(args) -> int:
     return run(DemoConfig(out=args.out, logs=args.logs, seed=args.seed, workers=args.workers))
 
 
-SUBCOMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info)
+def _add_vocabulary(sub):
+    p = sub.add_parser("vocabulary", help="k-means vocabulary of expert futures → table vocabulary")
+    p.add_argument("--dataset", type=Path, required=True)
+    p.add_argument("--size", type=int, default=4096, help="number of entries K (the field uses 4096 or 8192)")
+    p.add_argument("--split", action="append", default=None, help="scenes split to cluster (repeatable; default all)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-iter", type=int, default=30)
+    p.set_defaults(func=_vocabulary)
+
+
+def _vocabulary(args) -> int:
+    from pipelines.vocabulary import VocabularyConfig, run
+
+    splits = tuple(args.split) if args.split else None
+    print(run(VocabularyConfig(args.dataset, args.size, splits, args.seed, args.max_iter)).render())
+    return 0
+
+
+def _add_pca(sub):
+    p = sub.add_parser("pca", help="PCA basis of expert futures → table pca_basis")
+    p.add_argument("--dataset", type=Path, required=True)
+    p.add_argument("--split", action="append", default=None, help="scenes split to fit on (repeatable; default all)")
+    p.add_argument("--variance-target", type=float, default=0.995)
+    p.add_argument("--components", type=int, default=None, help="fixed component count (overrides the target)")
+    p.add_argument("--heading-scale", type=float, default=10.0, help="metres per radian of heading in the fit")
+    p.add_argument("--heldout-fraction", type=float, default=0.1)
+    p.set_defaults(func=_pca)
+
+
+def _pca(args) -> int:
+    from pipelines.pca import PcaConfig, run
+
+    splits = tuple(args.split) if args.split else None
+    config = PcaConfig(args.dataset, splits, args.variance_target, args.components, args.heading_scale, args.heldout_fraction)
+    print(run(config).render())
+    return 0
+
+
+SUBCOMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info, _add_vocabulary, _add_pca)
 
 
 def build_parser() -> argparse.ArgumentParser:

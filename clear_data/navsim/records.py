@@ -8,6 +8,7 @@ import pyarrow as pa
 from clear_data.geometry import absolute_to_relative
 from clear_data.navsim.log import AGENT_CLASSES, LogFrames
 from clear_data.navsim.scenes import SceneFilter, SceneWindow
+from clear_data.trajectory.maneuvers import classify_maneuvers, maneuver_names
 
 EC_MAX_GAP_S = 0.55  # infer_start_adjacent_mapping (NAVSIM v2)
 HUMAN_FUTURE_POSES = 8  # HumanAgent: get_future_trajectory(8)
@@ -100,6 +101,7 @@ def scenes_table(log: LogFrames, windows: list[SceneWindow], scene_filter: Scene
         ok = i > 0 and 0 < (ts[i] - ts[i - 1]) * 1e-6 <= EC_MAX_GAP_S
         prev.append(windows[i - 1].token if ok else None)
     window_tokens = [log.token[s : s + n].tolist() for s in start]
+    speed0 = np.hypot(*log.ego_velocity[current].astype(np.float64).T)  # the stored float32 values
     return pa.table(
         {
             "scene_token": pa.array([w.token for w in windows], pa.string()),
@@ -120,5 +122,6 @@ def scenes_table(log: LogFrames, windows: list[SceneWindow], scene_filter: Scene
             "history_acceleration": nested(log.ego_acceleration[hist_idx], pa.float32()),
             "future_poses": nested(future, pa.float64()),
             "roadblock_ids": pa.array([log.roadblock_ids[c] for c in current], pa.list_(pa.string())),
+            "maneuver": pa.array(maneuver_names(classify_maneuvers(future, speed0)).tolist(), pa.string()),
         }
     )
