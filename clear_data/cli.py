@@ -144,7 +144,49 @@ def _pca(args) -> int:
     return 0
 
 
-SUBCOMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info, _add_vocabulary, _add_pca)
+def _add_metric_cache(sub):
+    p = sub.add_parser("metric-cache", help="PDM-Closed reference, drivable map and GT observation per scene")
+    p.add_argument("--dataset", type=Path, required=True)
+    p.add_argument("--version", default="navsim_v1", help="navsim_v1 (PDMS) or navsim_v2 (EPDMS)")
+    p.add_argument("--workers", type=int, default=1)
+    p.set_defaults(func=_metric_cache)
+
+
+def _metric_cache(args) -> int:
+    from pipelines.metric_cache import MetricCacheConfig, run, stage_name
+
+    summary = run(MetricCacheConfig(args.dataset, args.version, args.workers))
+    print(summary.render([f"metric_cache_{args.version[-2:]}", "failures"]))
+    return 1 if summary.failed or summary.rows("failures") else 0
+
+
+def _add_score(sub):
+    p = sub.add_parser("score", help="PDM-score candidate trajectories (parquet in, parquet out)")
+    p.add_argument("--navsim-logs", type=Path, help="searched recursively for *.pkl (as for ingest)")
+    p.add_argument("--maps-root", type=Path, help="folder holding nuplan-maps-v1.0.json")
+    p.add_argument("--dataset", type=Path, help="reuse an ingested dataset and its metric cache instead")
+    p.add_argument("--candidates", type=Path, required=True, help="scene_token, candidate_id, poses (8 x [x, y, heading])")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--metric", choices=("pdms",), default="pdms")
+    p.set_defaults(func=_score)
+
+
+def _score(args) -> int:
+    import numpy as np
+
+    from pipelines.score import ScoreConfig, run
+
+    table = run(ScoreConfig(args.candidates, args.out, args.navsim_logs, args.maps_root, args.dataset,
+                            args.workers, args.metric))
+    valid = np.asarray(table.column("valid"))
+    metric = table.column(args.metric).to_numpy(zero_copy_only=False)
+    print(f"score: {len(valid)} candidates, {int(valid.sum())} scored, mean {args.metric} "
+          f"{np.nanmean(metric) if valid.any() else float('nan'):.4f} → {args.out}")
+    return 0 if valid.all() else 1
+
+
+SUBCOMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info, _add_metric_cache, _add_score, _add_vocabulary, _add_pca)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -51,3 +51,7 @@ class SceneError(ClearDataError):
     def __init__(self, scene_token: str, message: str):
         self.scene_token = scene_token
         super().__init__(f"scene {scene_token}: {message}")
+
+
+class ConfigError(ClearDataError):
+    """A configuration value or mode argument is invalid (names the field and the bad value)."""

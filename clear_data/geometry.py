@@ -25,8 +25,16 @@ def wrap(angle):
 
 
 def principal_value(angle):
-    """nuPlan's heading wrap, ``((a + π) mod 2π) − π`` in [-π, π)."""
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+    """nuPlan's heading wrap, ``((a + π) mod 2π) − π`` in [-π, π).
+
+    ``x mod 2π`` is exactly x for 0 ≤ x < 2π, so only the rare out-of-range entries pay for the
+    (slow) floating-point remainder; the bits are those of the plain formula.
+    """
+    shifted = np.asarray(angle, dtype=np.float64) + np.pi
+    outside = ~((shifted >= 0.0) & (shifted < 2.0 * np.pi))
+    if outside.any():
+        shifted = np.where(outside, shifted % (2.0 * np.pi), shifted)
+    return shifted - np.pi
 
 
 def yaw_from_quaternion(q) -> np.ndarray:

@@ -11,6 +11,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Sequence
 
+import pyarrow as pa
 from tqdm.auto import tqdm
 
 from clear_data.errors import ClearDataError
@@ -72,12 +73,22 @@ def run_shards(
     workers: int = 1,
     unit: str = "shard",
     progress: bool = True,
+    complete: Callable[[str], bool] | None = None,
 ) -> JobSummary:
-    """Run ``task(shard, *args)`` for every shard; results come back in shard order."""
-    shards = list(shards)
+    """Run ``task(shard, *args)`` for every shard; results come back in shard order.
+
+    ``complete(shard)`` is checked here first, so finished shards never reach a worker.
+    """
     start = time.perf_counter()
-    bar = tqdm(total=len(shards), desc=stage, unit=unit, disable=not progress, dynamic_ncols=True)
     results: dict[str, ShardResult] = {}
+    order = list(shards)
+    shards = []
+    for shard in order:
+        if complete is not None and complete(shard):
+            results[shard] = ShardResult(shard, "skipped")
+        else:
+            shards.append(shard)
+    bar = tqdm(total=len(shards), desc=stage, unit=unit, disable=not progress, dynamic_ncols=True)
     if workers <= 1 or len(shards) <= 1:
         for shard in shards:
             results[shard] = guarded(task, shard, *args)
@@ -90,4 +101,42 @@ def run_shards(
             results[result.shard] = result
             bar.update()
     bar.close()
-    return JobSummary(stage, [results[s] for s in shards], time.perf_counter() - start)
+    return JobSummary(stage, [results[s] for s in order], time.perf_counter() - start)
+
+
+def parallel_map(fn: Callable, items: Sequence, *args, workers: int = 1, desc: str = "", unit: str = "it",
+                 progress: bool = True) -> list:
+    """``[fn(item, *args) for item in items]`` over joblib workers, with a progress bar; order kept."""
+    bar = tqdm(total=len(items), desc=desc, unit=unit, disable=not progress, dynamic_ncols=True)
+    if workers <= 1 or len(items) <= 1:
+        out = []
+        for item in items:
+            out.append(fn(item, *args))
+            bar.update()
+    else:
+        from joblib import Parallel, delayed
+
+        out = []
+        for value in Parallel(n_jobs=workers, return_as="generator", backend="loky")(delayed(fn)(i, *args) for i in items):
+            out.append(value)
+            bar.update()
+    bar.close()
+    return out
+
+
+@dataclass(frozen=True)
+class SceneFailure:
+    scene_token: str
+    error: ClearDataError
+
+
+def failures_table(shard: str, failures: list[SceneFailure]) -> pa.Table:
+    """Rows of the ``failures`` table (without its ``stage`` partition column)."""
+    return pa.table(
+        {
+            "shard": pa.array([shard] * len(failures), pa.string()),
+            "scene_token": pa.array([f.scene_token for f in failures], pa.string()),
+            "error_type": pa.array([type(f.error).__name__ for f in failures], pa.string()),
+            "error": pa.array([str(f.error) for f in failures], pa.string()),
+        }
+    )

@@ -45,10 +45,6 @@ def log_shard_name(path: Path) -> str:
 
 def _ingest_log(shard: str, path: Path, split: str, out: Path, locations: frozenset[str], scene_filter: SceneFilter) -> ShardResult:
     dataset = Dataset(out)
-    stage = "ingest"
-    done = dataset.done_record(stage, shard)
-    if done is not None:
-        return ShardResult(shard, "skipped", extra={"map_location": done["map_location"], "split": split})
     log = read_log(path)
     if log.map_location not in locations:
         raise MapError(f"{path}: map location {log.map_location!r} is not under --maps-root (have {sorted(locations)})")
@@ -61,18 +57,15 @@ def _ingest_log(shard: str, path: Path, split: str, out: Path, locations: frozen
         "scenes": records.scenes_table(log, windows, scene_filter),
     }
     files = [dataset.write_shard(name, table, shard, part) for name, table in tables.items()]
-    dataset.mark_done(stage, shard, files, {"map_location": log.map_location, "split": split})
+    dataset.mark_done("ingest", shard, files, {"map_location": log.map_location, "split": split})
     return ShardResult(shard, "done", rows={f.table: f.rows for f in files}, extra={"map_location": log.map_location, "split": split})
 
 
 def _ingest_map(location: str, gpkg_path: Path, out: Path) -> ShardResult:
     dataset = Dataset(out)
-    stage = "ingest_maps"
-    if dataset.done_record(stage, location) is not None:
-        return ShardResult(location, "skipped")
     tables = map_tables(GeoPackage(gpkg_path))
     files = [dataset.write_shard(name, tables[name], "map", {"location": location}) for name in MAP_TABLES]
-    dataset.mark_done(stage, location, files)
+    dataset.mark_done("ingest_maps", location, files)
     return ShardResult(location, "done", rows={f.table: f.rows for f in files})
 
 
@@ -87,21 +80,23 @@ def run(config: IngestConfig) -> JobSummary:
         raise NoDataError(f"{config.navsim_logs}: two log files share a name; one shard per log needs unique names")
     by_name = dict(zip(names, logs))
     splits = {n: config.split or by_name[n].parent.name for n in names}
-
+    dataset = Dataset(config.out)
+    done = {n: dataset.done_record("ingest", n) for n in names}
     summary = run_shards(
         "ingest logs",
         _dispatch_log,
         names,
         by_name, splits, Path(config.out), available, config.scene_filter,
-        workers=config.workers, unit="log", progress=config.progress,
+        workers=config.workers, unit="log", progress=config.progress, complete=lambda n: done[n] is not None,
     )
-    used = sorted({r.extra["map_location"] for r in summary.results if r.status != "failed"})
+    used = sorted({r.extra["map_location"] if r.status == "done" else done[r.shard]["map_location"]
+                   for r in summary.results if r.status != "failed"})
     map_summary = run_shards(
         "ingest maps", _dispatch_map, used, {loc: locations[loc].gpkg for loc in used}, Path(config.out),
         workers=min(config.workers, len(used)) or 1, unit="map", progress=config.progress,
+        complete=lambda loc: dataset.done_record("ingest_maps", loc) is not None,
     )
     summary = JobSummary("ingest", summary.results + map_summary.results, summary.seconds + map_summary.seconds)
-    dataset = Dataset(config.out)
     if summary.rows("scenes") == 0 and not _has_scenes(dataset):
         summary.results.append(ShardResult("(all logs)", "failed", error="zero scenes found: no window of "
                                f"{config.scene_filter.num_frames} frames with a route in any log"))

@@ -233,4 +233,4 @@ def test_sql_info_and_polars(world_dataset, capsys):
     assert lazy.select(pl.len()).collect().item() == n
     assert cli(["info", "--dataset", str(world_dataset.root)]) == 0
     info = capsys.readouterr().out
-    assert "scenes  v1" in info and "future_poses" in info and "map_lanes" in info
+    assert "scenes  v2" in info and "future_poses" in info and "map_lanes" in info

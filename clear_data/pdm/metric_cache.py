@@ -12,7 +12,14 @@ import numpy as np
 import pyarrow as pa
 import shapely
 
+from clear_data.maps.api import MapApi
 from clear_data.navsim.records import nested
+from clear_data.pdm.boxes import ego_center_pose
+from clear_data.pdm.config import NAVSIM_V1, PdmConfig
+from clear_data.pdm.drivable import DrivableIndex, build_drivable_map, index_drivable_map
+from clear_data.pdm.inputs import SceneInputs
+from clear_data.pdm.observation import gt_observation
+from clear_data.pdm.pdm_closed import pdm_closed_trajectory
 from clear_data.pdm.records import DrivableMap, EgoState, Observation
 
 
@@ -127,3 +134,26 @@ def caches_from_table(table: pa.Table) -> list[MetricCache]:
             )
         )
     return out
+
+
+def build_metric_cache(scene: SceneInputs, map_api: MapApi, config: PdmConfig = NAVSIM_V1) -> tuple[MetricCache, DrivableIndex]:
+    """The v1 metric cache of one scene (MetricCacheProcessor), and the drivable index it built on the way."""
+    ego = scene.ego_state(0)
+    center = ego_center_pose(ego.rear_axle)[:2]
+    drivable = build_drivable_map(map_api, center, config.idm.map_radius_m)
+    index = index_drivable_map(drivable, center)
+    closed = pdm_closed_trajectory(scene, map_api, drivable, config, drivable_index=index)
+    cache = MetricCache(
+        scene_token=scene.token,
+        log_name=scene.log_name,
+        map_location=scene.map_location,
+        ego=ego,
+        pdm_closed_poses=closed.poses,
+        pdm_closed_time_us=closed.time_us,
+        centerline=closed.centerline,
+        route_lane_ids=tuple(closed.route_lane_ids),
+        route_roadblock_ids=tuple(closed.route_roadblock_ids),
+        drivable=drivable,
+        observation=gt_observation(scene, horizon_steps=config.observation_horizon_steps),
+    )
+    return cache, index

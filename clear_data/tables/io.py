@@ -75,6 +75,7 @@ class ShardFile:
     table: str
     path: str  # relative to the dataset root
     rows: int
+    bytes: int
     sha256: str
 
 
@@ -101,14 +102,18 @@ class Dataset:
         schema.check_shapes(data, str(path))
         data = schema.conform(data, str(path), partitioned=True)
         write_parquet(data, path)
-        return ShardFile(table, str(path.relative_to(self.root)), data.num_rows, sha256_file(path))
+        return ShardFile(table, str(path.relative_to(self.root)), data.num_rows, path.stat().st_size, sha256_file(path))
 
     def mark_done(self, stage: str, shard: str, files: Iterable[ShardFile], extra: dict | None = None) -> None:
         record = {"shard": shard, "files": [f.__dict__ for f in files], **(extra or {})}
         atomic_write_bytes(self._done_path(stage, shard), json.dumps(record, sort_keys=True, indent=1).encode())
 
     def done_record(self, stage: str, shard: str) -> dict | None:
-        """The completion record of a shard if it and every file it lists are intact, else None."""
+        """The completion record of a shard if every file it lists is there whole, else None.
+
+        Files are renamed into place only once written, so a size check catches a file that was
+        replaced or truncated afterwards without rehashing the dataset on every rerun.
+        """
         path = self._done_path(stage, shard)
         if not path.is_file():
             return None
@@ -118,7 +123,7 @@ class Dataset:
             return None
         for f in record["files"]:
             target = self.root / f["path"]
-            if not target.is_file() or sha256_file(target) != f["sha256"]:
+            if not target.is_file() or target.stat().st_size != f.get("bytes"):
                 return None
         return record
 
@@ -175,22 +180,19 @@ class Dataset:
         return json.loads(path.read_text()) if path.is_file() else {}
 
     def update_manifest(self, stage: str, record: dict) -> dict:
-        """Record a stage's inputs/config and refresh row counts and file hashes of every table."""
+        """Record a stage's inputs/config; row counts and hashes of every table come from the shard records."""
         from clear_data import __version__
 
         manifest = self.manifest()
         manifest["code_version"] = __version__
         manifest.setdefault("stages", {})[stage] = record
-        tables = {}
-        for table in self.present_tables():
-            schema = load_schema(table)
-            files = {}
-            rows = 0
-            for path in self.files(table):
-                n = pq.read_metadata(path).num_rows
-                rows += n
-                files[str(path.relative_to(self.root))] = {"rows": n, "sha256": sha256_file(path)}
-            tables[table] = {"schema_version": schema.version, "rows": rows, "files": files}
-        manifest["tables"] = tables
+        tables: dict[str, dict] = {}
+        folder = self.root / DONE_DIR
+        for done in sorted(folder.glob("*/*.json")) if folder.is_dir() else []:
+            for f in json.loads(done.read_text())["files"]:
+                entry = tables.setdefault(f["table"], {"schema_version": load_schema(f["table"]).version, "rows": 0, "files": {}})
+                entry["rows"] += f["rows"]
+                entry["files"][f["path"]] = {"rows": f["rows"], "sha256": f["sha256"]}
+        manifest["tables"] = dict(sorted(tables.items()))
         atomic_write_bytes(self.root / MANIFEST, json.dumps(manifest, sort_keys=True, indent=1).encode())
         return manifest

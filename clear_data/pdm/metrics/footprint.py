@@ -1,0 +1,58 @@
+"""Ego footprint corners and centre from simulated states (spec §6, ``state_array_to_coords_array``).
+
+The float order is NAVSIM's: centre = rear axle + r·(cos, sin); corner = centre + (lat·cos(h+π/2) + lon·cos h).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from clear_data.geometry import EGO_HALF_LENGTH, EGO_HALF_WIDTH, EGO_REAR_AXLE_TO_CENTER
+from clear_data.pdm.config import HEADING, X, Y
+
+# BBCoordsIndex
+FRONT_LEFT, REAR_LEFT, REAR_RIGHT, FRONT_RIGHT, CENTER = range(5)
+_LON = (EGO_HALF_LENGTH, -EGO_HALF_LENGTH, -EGO_HALF_LENGTH, EGO_HALF_LENGTH)
+_LAT = (EGO_HALF_WIDTH, EGO_HALF_WIDTH, -EGO_HALF_WIDTH, -EGO_HALF_WIDTH)
+
+
+def translate_lon_lat(centers: np.ndarray, headings: np.ndarray, lon: float, lat: float) -> np.ndarray:
+    """``pdm_geometry_utils.translate_lon_and_lat``.  (..., 2), (...) → (..., 2)"""
+    half_pi = np.pi / 2.0
+    shift = np.stack([(lat * np.cos(headings + half_pi)) + (lon * np.cos(headings)),
+                      (lat * np.sin(headings + half_pi)) + (lon * np.sin(headings))], axis=-1)
+    return centers + shift
+
+
+@dataclass(frozen=True)
+class EgoFootprint:
+    """The ego box of every proposal and step, in the layouts the metrics need."""
+
+    coords: np.ndarray  # (N, T, 5, 2) FL, RL, RR, FR, centre (official floats)
+    cx: np.ndarray  # (N, T) centre, contiguous
+    cy: np.ndarray
+    cos: np.ndarray  # (N, T) cos / sin of the heading
+    sin: np.ndarray
+
+
+def ego_footprint(states: np.ndarray) -> EgoFootprint:
+    """Corners and centre with NAVSIM's float order: centre + (lat·cos(h+π/2) + lon·cos h)."""
+    h = states[..., HEADING]
+    cos, sin = np.cos(h), np.sin(h)
+    half_pi = np.pi / 2.0
+    cos_lat, sin_lat = np.cos(h + half_pi), np.sin(h + half_pi)  # not ∓sin/cos: the official floats
+    cx = states[..., X] + EGO_REAR_AXLE_TO_CENTER * cos
+    cy = states[..., Y] + EGO_REAR_AXLE_TO_CENTER * sin
+    coords = np.empty(h.shape + (5, 2))  # (N, T, 5, 2)
+    for i, (lon, lat) in enumerate(zip(_LON, _LAT)):  # translate_lon_lat
+        np.add(cx, (lat * cos_lat) + (lon * cos), out=coords[..., i, 0])
+        np.add(cy, (lat * sin_lat) + (lon * sin), out=coords[..., i, 1])
+    coords[..., CENTER, 0], coords[..., CENTER, 1] = cx, cy
+    return EgoFootprint(coords, cx, cy, cos, sin)
+
+
+def ego_coords(states: np.ndarray) -> np.ndarray:
+    """Corners FL, RL, RR, FR and the centre of the ego box.  (N, T, ≥3) → (N, T, 5, 2)"""
+    return ego_footprint(states).coords

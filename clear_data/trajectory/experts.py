@@ -1,0 +1,63 @@
+"""Expert futures of the ``scenes`` table as arrays, the input of the vocabulary and PCA stages.
+
+Rows come back sorted by ``scene_token`` so results do not depend on how ingest sharded the logs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.dataset as ds
+
+from clear_data.errors import NoDataError, ShapeError
+from clear_data.tables import Dataset
+
+
+@dataclass(frozen=True)
+class ExpertFutures:
+    """scene_token (N,) str; split (N,) str; poses (N, T, 3) ego frame; speed0 (N,) m/s."""
+
+    scene_token: np.ndarray
+    split: np.ndarray
+    poses: np.ndarray
+    speed0: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.scene_token)
+
+    def take(self, mask) -> "ExpertFutures":
+        return ExpertFutures(self.scene_token[mask], self.split[mask], self.poses[mask], self.speed0[mask])
+
+
+def list_array_to_numpy(column: pa.ChunkedArray | pa.Array, shape: tuple[int, ...], where: str) -> np.ndarray:
+    """A (nested) list column of fixed inner lengths → (N, *shape) float64, without Python rows."""
+    array = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
+    n = len(array)
+    values = array
+    for _ in shape:
+        values = values.flatten()
+    flat = values.to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
+    if flat.size != n * int(np.prod(shape)):
+        raise ShapeError(f"{where}: expected {n} rows of shape {shape}, got {flat.size} values")
+    return flat.reshape((n, *shape))
+
+
+def read_expert_futures(dataset: Dataset, splits: tuple[str, ...] | None = None, num_poses: int = 8) -> ExpertFutures:
+    """``future_poses`` and initial speed of every scene of ``splits`` (None = all splits)."""
+    scan = dataset.scan("scenes")
+    filt = None if splits is None else ds.field("split").isin(list(splits))
+    table = scan.to_table(columns=["scene_token", "split", "future_poses", "ego_velocity"], filter=filt)
+    if table.num_rows == 0:
+        raise NoDataError(f"{dataset.root}: no scenes in splits {list(splits) if splits else 'any'}")
+    table = table.take(pc.sort_indices(table, sort_keys=[("scene_token", "ascending"), ("split", "ascending")]))
+    poses = list_array_to_numpy(table.column("future_poses"), (num_poses, 3), "scenes.future_poses")
+    velocity = list_array_to_numpy(table.column("ego_velocity"), (2,), "scenes.ego_velocity")
+    return ExpertFutures(
+        np.asarray(table.column("scene_token").to_pylist(), dtype=object),
+        np.asarray(table.column("split").to_pylist(), dtype=object),
+        poses,
+        np.hypot(velocity[:, 0], velocity[:, 1]),
+    )

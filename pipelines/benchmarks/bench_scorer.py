@@ -1,0 +1,130 @@
+"""Time the v1 PDM scorer on one 2,016-proposal pool, stage by stage.
+
+    python -m pipelines.benchmarks.bench_scorer [--scene cbde2a0e65993ae3] [--n 2016] [--repeats 7] [--profile]
+
+The pool tiles the official simulated states of one set_a scene (../shared/conformance), the
+copies shifted sideways by a growing N(0, 0.2 m) offset so that every proposal is distinct.
+Per-scene work (drivable index, GT observation) is timed separately. CPU minimum over repeats
+is reported with the load average: on the shared 2-core machine trust the minimum.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import os
+import pstats
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: the timings are per core
+
+import numpy as np  # noqa: E402
+
+SET_A = Path(__file__).resolve().parents[2].parent / "shared" / "conformance" / "set_a"
+
+
+def _cpu_ms(fn, repeats: int):
+    times, out = [], None
+    for _ in range(repeats):
+        t = time.process_time()
+        out = fn()
+        times.append(1e3 * (time.process_time() - t))
+    return min(times), float(np.median(times)), out
+
+
+def build(scene_token: str, n: int, work: Path):
+    import pyarrow.parquet as pq
+
+    from clear_data.geometry import ego_center
+    from clear_data.maps.api import load_map_api
+    from clear_data.pdm.drivable import build_drivable_map, index_drivable_map
+    from clear_data.pdm.inputs import log_scene_inputs
+    from clear_data.pdm.observation import gt_observation
+    from clear_data.pdm.path import PDMPath
+    from clear_data.pdm.scorer import ScoringContext
+    from clear_data.tables import Dataset
+    from pipelines.ingest import IngestConfig, run
+
+    run(IngestConfig(SET_A / "navsim_logs", SET_A / "maps", work, progress=False))
+    dataset = Dataset(work)
+    pdm = {r["scene_token"]: r for r in pq.read_table(SET_A / "pdm_closed.parquet").to_pylist()}[scene_token]
+    scene = log_scene_inputs(dataset, "synthetic", pdm["log_name"], {scene_token})[0]
+    center = ego_center(scene.ego_state(0).rear_axle)
+    map_api = load_map_api(dataset, scene.map_location)
+    t_index, _, index = _cpu_ms(lambda: index_drivable_map(build_drivable_map(map_api, center), center), 3)
+    t_obs, _, obs = _cpu_ms(lambda: gt_observation(scene), 3)
+    context = ScoringContext(obs, index, PDMPath.from_poses(np.asarray(pdm["centerline"])), tuple(pdm["route_lane_ids"]))
+    sim = pq.read_table(SET_A / "simulated.parquet").to_pydict()
+    states = np.stack([np.asarray(s) for s, t in zip(sim["simulated_states"], sim["scene_token"]) if t == scene_token])
+    pool = np.concatenate([states] * (n // len(states) + 1))[:n].copy()
+    rng = np.random.default_rng(0)
+    pool[len(states):, :, :2] += rng.normal(0, 0.2, (n - len(states), 1, 2)) * np.linspace(0, 1, 41)[None, :, None]
+    print(f"scene {scene_token}: {len(index.polygons)} drivable polygons, {len(obs.tokens)} objects; "
+          f"per scene: drivable index {t_index:.1f} ms, GT observation {t_obs:.1f} ms (CPU)")
+    return context, pool
+
+
+def stages(context, pool, repeats: int) -> None:
+    from clear_data.pdm import config
+    from clear_data.pdm.drivable import is_in_layer
+    from clear_data.pdm.metrics import collision, ttc
+    from clear_data.pdm.metrics.comfort import comfort
+    from clear_data.pdm.metrics.driving_direction import driving_direction_compliance
+    from clear_data.pdm.metrics.ego_areas import ego_areas
+    from clear_data.pdm.metrics.footprint import ego_footprint
+    from clear_data.pdm.metrics.progress import ego_progress
+
+    obs = context.observation
+    rows = []
+
+    def stage(name, fn):
+        best, median, out = _cpu_ms(fn, repeats)
+        rows.append((name, best, median))
+        return out
+
+    ego = stage("footprint", lambda: ego_footprint(pool))
+    areas = stage("ego areas (points in polygons)", lambda: ego_areas(context.drivable, ego.coords, context.route_lane_ids))
+    boxes = stage("object boxes", lambda: collision.object_boxes(obs))
+    pairs = stage("overlaps at t (broad + SAT)", lambda: collision.overlapping_pairs(ego, obs, boxes))
+    stage("NC classification", lambda: collision.no_at_fault_collision(pool, ego, obs, boxes, areas.multiple_lanes,
+                                                                         areas.non_drivable, pairs))
+    isect = stage("rear axle in intersection", lambda: is_in_layer(context.drivable, pool[..., :2], config.INTERSECTION))
+    stage("TTC", lambda: ttc.time_to_collision(pool, ego, obs, boxes, pairs, areas.multiple_lanes, areas.non_drivable, isect))
+    stage("comfort", lambda: comfort(pool))
+    stage("progress", lambda: ego_progress(ego.coords, context.centerline))
+    stage("DDC", lambda: driving_direction_compliance(ego.coords, areas.oncoming))
+    for name, best, median in rows:
+        print(f"  {name:34s} {best:7.1f} ms  (median {median:.1f})")
+    print(f"  {'sum of stages':34s} {sum(r[1] for r in rows):7.1f} ms")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scene", default="cbde2a0e65993ae3")
+    parser.add_argument("--n", type=int, default=2016)
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--profile", action="store_true")
+    args = parser.parse_args(argv)
+    if not (SET_A / "simulated.parquet").is_file():
+        print(f"{SET_A} not available")
+        return 1
+    from clear_data.pdm.scorer import score_proposals
+
+    with tempfile.TemporaryDirectory() as work:
+        context, pool = build(args.scene, args.n, Path(work))
+    score_proposals(pool, context)  # warm caches (savgol operators, imports)
+    best, median, _ = _cpu_ms(lambda: score_proposals(pool, context), args.repeats)
+    print(f"score_proposals, {args.n} proposals: {best:.1f} ms CPU min, {median:.1f} ms median "
+          f"(load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores)")
+    stages(context, pool, args.repeats)
+    if args.profile:
+        profile = cProfile.Profile()
+        profile.runcall(score_proposals, pool, context)
+        pstats.Stats(profile).sort_stats("cumulative").print_stats(25)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
