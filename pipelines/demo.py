@@ -6,12 +6,16 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from clear_data.tables import Dataset
+import numpy as np
+import pyarrow as pa
+
+from clear_data.navsim.records import nested
+from clear_data.tables import Dataset, write_parquet
 from clear_data.tables.sql import query
 
 EXAMPLE_SQL = """
-SELECT log_name, count(*) AS scenes, round(avg(list_extract(ego_velocity, 1)), 2) AS mean_speed_mps
-FROM scenes GROUP BY log_name ORDER BY log_name
+SELECT maneuver, count(*) AS scenes, round(avg(list_extract(ego_velocity, 1)), 2) AS mean_speed_mps
+FROM scenes GROUP BY maneuver ORDER BY scenes DESC
 """
 
 
@@ -23,20 +27,57 @@ class DemoConfig:
     workers: int = 2
 
 
+def constant_velocity(speed: np.ndarray) -> np.ndarray:
+    """NAVSIM's ConstantVelocityAgent: straight ahead at the current speed.  (S,) → (S, 8, 3)"""
+    t = 0.5 * np.arange(1, 9)
+    poses = np.zeros((len(speed), 8, 3))
+    poses[:, :, 0] = speed[:, None] * t
+    return poses
+
+
+def baseline_candidates(dataset: Dataset, path: Path) -> pa.Table:
+    """Expert (id 0) and constant-velocity (id 1) trajectory of every scene, in the `score` input format."""
+    scenes = dataset.read("scenes", columns=["scene_token", "future_poses", "ego_velocity"]).to_pylist()
+    tokens = [s["scene_token"] for s in scenes]
+    expert = np.array([s["future_poses"] for s in scenes], dtype=np.float64)
+    speed = np.array([np.hypot(*s["ego_velocity"]) for s in scenes], dtype=np.float64)
+    poses = np.concatenate([expert, constant_velocity(speed)])
+    table = pa.table({"scene_token": pa.array(tokens * 2, pa.string()),
+                      "candidate_id": pa.array([0] * len(tokens) + [1] * len(tokens), pa.int64()),
+                      "poses": nested(poses, pa.float64())})
+    write_parquet(table, path)
+    return table
+
+
 def run(config: DemoConfig) -> int:
     import polars as pl
 
-    from pipelines import ingest, synth
+    from pipelines import ingest, metric_cache, pca, score, synth, vocabulary
 
     start = time.perf_counter()
-    world = Path(config.out) / "world"
-    dataset_dir = Path(config.out) / "dataset"
+    out = Path(config.out)
+    world, dataset_dir = out / "world", out / "dataset"
     print(synth.run(synth.SynthConfig(out=world, logs=config.logs, seed=config.seed)))
     summary = ingest.run(ingest.IngestConfig(world / "navsim_logs", world / "maps", dataset_dir, workers=config.workers))
     print(summary.render(ingest.LOG_TABLES))
     if summary.failed:
         return 1
     dataset = Dataset(dataset_dir)
+    cache = metric_cache.run(metric_cache.MetricCacheConfig(dataset_dir, workers=config.workers))
+    print(cache.render(["metric_cache_v1", "failures"]))
+
+    candidates = out / "baselines.parquet"
+    baseline_candidates(dataset, candidates)
+    scores = score.run(score.ScoreConfig(candidates, out / "baseline_scores.parquet", dataset=dataset_dir, workers=config.workers))
+    frame = pl.from_arrow(scores).with_columns(
+        pl.when(pl.col("candidate_id") == 0).then(pl.lit("expert")).otherwise(pl.lit("constant_velocity")).alias("agent"))
+    print("\nPDMS (NAVSIM v1.1) of the expert and a constant-velocity agent, mean over scenes:")
+    print(frame.group_by("agent").agg(pl.len().alias("scenes"), *[pl.col(c).mean().round(3) for c in score.SCORE_COLUMNS[:7]])
+          .sort("agent", descending=True))
+
+    print(vocabulary.run(vocabulary.VocabularyConfig(dataset_dir, size=32)).render())
+    print(pca.run(pca.PcaConfig(dataset_dir)).render())
+
     print(f"\nExample query:{EXAMPLE_SQL}")
     print(pl.from_arrow(query(dataset, EXAMPLE_SQL)))
     print(f"\ndemo finished in {time.perf_counter() - start:.1f} s; dataset at {dataset_dir}")

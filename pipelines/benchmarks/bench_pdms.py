@@ -1,0 +1,87 @@
+"""End-to-end PDMS cost on synthetic scenes (a benchmark script, not a test).
+
+    python -m pipelines.benchmarks.bench_pdms [--logs 4] [--scenes 12] [--pool 2016]
+
+Per scene: the metric cache (PDM-Closed + drivable map + GT observation) and one full pool of
+``--pool`` candidates simulated and scored (the official pairing). Timings are process CPU
+seconds, i.e. per core; the official figures measured on this machine class (shared/PERFORMANCE.md)
+are printed beside them as ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+OFFICIAL_MS_PER_CANDIDATE = 22.0  # v1.1 pdm_score per candidate
+OFFICIAL_POOL_S = 7.2  # one batched official simulate+score call over a 2,016 pool
+OFFICIAL_CACHE_S = 0.2  # official metric cache per scene
+
+
+def _cpu(fn):
+    t = time.process_time()
+    out = fn()
+    return time.process_time() - t, out
+
+
+def main() -> None:
+    from clear_data.maps.api import load_map_api
+    from clear_data.pdm.evaluate import reference_states, score_candidates, scoring_context
+    from clear_data.pdm.inputs import log_scene_inputs
+    from clear_data.pdm.metric_cache import build_metric_cache
+    from clear_data.pdm.simulator import simulate
+    from clear_data.pdm.trajectory import candidate_poses
+    from clear_data.tables import Dataset
+    from clear_data.trajectory.kinematic import sample_trajectories
+    from pipelines.ingest import IngestConfig
+    from pipelines.ingest import run as ingest
+    from pipelines.synth import SynthConfig
+    from pipelines.synth import run as synth
+
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--logs", type=int, default=4)
+    parser.add_argument("--scenes", type=int, default=12, help="scenes to time (spread over the logs)")
+    parser.add_argument("--pool", type=int, default=2016)
+    args = parser.parse_args()
+    root = Path(tempfile.mkdtemp(prefix="bench_pdms_"))
+    try:
+        synth(SynthConfig(out=root / "world", logs=args.logs, seed=3))
+        ingest(IngestConfig(root / "world" / "navsim_logs", root / "world" / "maps", root / "ds", progress=False))
+        dataset = Dataset(root / "ds")
+        scenes = [s for p in dataset.files("scenes") for s in log_scene_inputs(dataset, p.parent.name[6:], p.stem)]
+        scenes = scenes[:: max(1, len(scenes) // args.scenes)][: args.scenes]
+        pool = sample_trajectories(args.pool, seed=0).poses  # (N, 8, 3) varied maneuvers
+        rows = []
+        for scene in scenes:
+            map_api = load_map_api(dataset, scene.map_location)
+            t_cache, (cache, _) = _cpu(lambda: build_metric_cache(scene, map_api))
+            t_ctx, context = _cpu(lambda: scoring_context(cache))
+            t_sim, _ = _cpu(lambda: (simulate(candidate_poses(pool, cache.ego), cache.ego), reference_states(cache)))
+            t_total, scores = _cpu(lambda: score_candidates(cache, pool, context=context))
+            rows.append((t_cache, t_ctx, t_sim, t_total))
+        cache_s, ctx_s, sim_s, total_s = np.median(np.asarray(rows), axis=0)
+        per_cand_ms = 1e3 * (ctx_s + total_s) / args.pool
+        print(f"{len(rows)} scenes, pool of {args.pool} candidates, CPU seconds per core (median over scenes)")
+        print(f"  metric cache per scene:            {cache_s * 1e3:7.1f} ms   (official {OFFICIAL_CACHE_S * 1e3:.0f} ms: "
+              f"{OFFICIAL_CACHE_S / cache_s:.1f}x faster)")
+        print(f"  scoring context (drivable index):  {ctx_s * 1e3:7.1f} ms per scene")
+        print(f"  simulation (pool + reference):     {sim_s * 1e3:7.1f} ms per pool")
+        print(f"  simulation + scoring of the pool:  {total_s * 1e3:7.1f} ms per pool")
+        print(f"  whole pool incl. context:          {(ctx_s + total_s) * 1e3:7.1f} ms = {per_cand_ms:.3f} ms per candidate, "
+              f"{1e3 / per_cand_ms:.0f} candidates/s per core")
+        print(f"  vs official: {OFFICIAL_MS_PER_CANDIDATE / per_cand_ms:.0f}x per-candidate pdm_score, "
+              f"{OFFICIAL_POOL_S / (ctx_s + total_s):.0f}x the batched official pool call")
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
