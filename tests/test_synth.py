@@ -14,6 +14,8 @@ import pyogrio
 import pytest
 import shapely
 
+from clear_data.geometry import (EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, EGO_WIDTH, box_corners, ego_center,
+                                 yaw_from_quaternion)
 from clear_data.synth.gpkg_writer import LAYERS
 from clear_data.synth.log_writer import CAMERAS, dumps
 from clear_data.synth.maps import build_map
@@ -190,14 +192,16 @@ def test_frames_have_every_key_type_and_convention(synth_world):
             assert (np.hypot(anns["gt_boxes"][:, 0], anns["gt_boxes"][:, 1]) <= 80.0).all()
 
 
+def _layer_geoms(path: Path, layer: str) -> dict[str, shapely.Geometry]:
+    _, t = pyogrio.read_arrow(path, layer=layer, return_fids=True)
+    return dict(zip(map(str, t["fid"].to_pylist()), shapely.from_wkb(t["geom"].to_pylist())))
+
+
 def test_ego_motion_route_and_utm_coordinates(synth_world):
     for frames in _frames(synth_world):
         loc = next(loc for loc in LOCATIONS if loc.name == frames[0]["map_location"])
         path = _gpkg(synth_world, loc)
-        polys = {}
-        for layer in ("lane_groups_polygons", "lane_group_connectors"):
-            _, t = pyogrio.read_arrow(path, layer=layer, return_fids=True)
-            polys.update(zip(map(str, t["fid"].to_pylist()), shapely.from_wkb(t["geom"].to_pylist())))
+        polys = {**_layer_geoms(path, "lane_groups_polygons"), **_layer_geoms(path, "lane_group_connectors")}
         xy = np.array([f["ego2global_translation"][:2] for f in frames])
         assert np.allclose(xy.mean(axis=0), loc.origin, atol=2000.0)  # UTM-sized, near the location's origin
         speed = np.array([f["ego_dynamic_state"][0] for f in frames])
@@ -207,6 +211,23 @@ def test_ego_motion_route_and_utm_coordinates(synth_world):
             first = polys[f["roadblock_ids"][0]]
             assert first.distance(shapely.Point(*f["ego2global_translation"][:2])) < 0.5
             assert all(r in polys for r in f["roadblock_ids"])
+
+
+def test_expert_stays_on_the_pdm_drivable_area_and_hits_nothing(synth_world):
+    """The logged ego footprint: corners inside roadblock / intersection / carpark polygons (PDM DAC), no box touched."""
+    for frames in _frames(synth_world):
+        loc = next(loc for loc in LOCATIONS if loc.name == frames[0]["map_location"])
+        path = _gpkg(synth_world, loc)
+        area = shapely.union_all([g for layer in ("lane_groups_polygons", "intersections", "carpark_areas")
+                                  for g in _layer_geoms(path, layer).values()])
+        pose = np.array([[*f["ego2global_translation"][:2], yaw_from_quaternion(f["ego2global_rotation"])] for f in frames])
+        centre = ego_center(pose)
+        corners = box_corners(centre[:, 0], centre[:, 1], pose[:, 2], EGO_LENGTH, EGO_WIDTH)  # (F, 4, 2)
+        assert shapely.contains_xy(area, corners[..., 0], corners[..., 1]).all()
+        ego = shapely.Polygon(box_corners(EGO_REAR_AXLE_TO_CENTER, 0.0, 0.0, EGO_LENGTH, EGO_WIDTH))
+        for f in frames:
+            b = f["anns"]["gt_boxes"]
+            assert not shapely.intersects(ego, shapely.polygons(box_corners(b[:, 0], b[:, 1], b[:, 6], b[:, 3], b[:, 4]))).any()
 
 
 def test_world_variety(synth_world):

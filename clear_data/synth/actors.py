@@ -140,6 +140,10 @@ def spawn_fleet(net: LaneNet, rng, params: SynthParams, duration: float) -> tupl
         s_ego = float(rng.uniform(5.0, max(6.0, length - 40.0)))
     limit = float(net.limit[block])
     route = plan_route(net, block, lane, s_ego, 18.0 * duration + 250.0, rng, avoid_revisit=True)
+    need = route.exit_lane[0]
+    if need >= 0 and need != lane and net.length[block] - s_ego < 60.0 * abs(need - lane) + 40.0:
+        lane = need  # no room to change lanes before the first junction: start in the lane the turn needs
+        route = Route(route.pieces, route.exit_lane, [float(net.lane_offsets[block, lane])] + route.entry_offset[1:])
     v_ego = 0.0 if rng.random() < 0.1 else float(rng.uniform(0.5, 1.0) * limit)
     v_ego = min(v_ego, float(np.sqrt(2 * 2.0 * max(net.length[block] - s_ego - 10.0, 0.0))))
     placed = [_vehicle_spec(rng, EGO, route, s_ego, v_ego, route.entry_offset[0])]

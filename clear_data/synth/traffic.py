@@ -140,16 +140,107 @@ def _free_speed(net: LaneNet, fleet: Fleet, pieces, off, lengths):
     return np.minimum(v0, np.min(np.sqrt(piece_cap**2 + 2 * B_CURVE * np.maximum(off, 0.0)), axis=1))
 
 
+@dataclass
+class _State:
+    """Mutable per-vehicle simulation state (N,) arrays; internal to ``simulate``."""
+
+    k: np.ndarray  # route position
+    s: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    d: np.ndarray
+    slope: np.ndarray
+    lc: np.ndarray  # lane change in progress
+    lc_from: np.ndarray
+    lc_to: np.ndarray
+    tau: np.ndarray  # lane-change progress 0 … 1
+    lc_len: np.ndarray
+    committed: np.ndarray  # decided to go through the current amber
+    alive: np.ndarray
+
+
+def _signal_stops(net: LaneNet, fleet: Fleet, st: _State, t: float, pieces, off, lead, v_lead):
+    """Gap to the stop point before the next connector when it must not be entered (inf otherwise), and the
+    distance each vehicle needs to stop for a sudden reason."""
+    v, a = st.v, st.a
+    ego = fleet.kind == EGO
+    on_road = ~net.is_conn[np.maximum(pieces[:, 0], 0)]
+    nxt = np.maximum(pieces[:, 1], 0)
+    has_next = (pieces[:, 1] >= 0) & on_road
+    dist_stop = off[:, 1] - fleet.front - STOP_MARGIN
+    may_enter, amber, amber_left = net.lights(t)
+    occupied = np.zeros(net.n_pieces, dtype=bool)
+    occupied[pieces[st.alive & (fleet.kind != OBSTACLE), 0]] = True
+    # distance to stop for a sudden reason: agents brake up to 4 m/s² at once; the ego at 2.5 m/s² (3.5 for
+    # amber) after ramping its deceleration up at its jerk limit (about half the ramp time is lost)
+    ramp = np.where(ego, v * np.maximum(a + 2.5, 0.0) / (2 * fleet.jerk), 0.0)
+    stop_dist = ramp + v**2 / (2 * np.where(ego, 2.5, 4.0))
+    brake_ok = dist_stop >= ramp + v**2 / (2 * np.where(ego, 3.5, 3.0))
+    # the ego keeps going through amber only if it leaves the intersection before red, or cannot stop even
+    # braking hard (b_max, faster ramp); creeping vehicles always stop
+    hard_ramp = v * np.maximum(a + fleet.b_max, 0.0) / (2 * 3 * fleet.jerk)
+    can_stop = dist_stop >= hard_ramp + v**2 / (2 * fleet.b_max)
+    clear_time = (off[:, 1] + net.length[nxt] + fleet.rear) / np.maximum(v, 1.0)
+    go_amber = np.where(ego, (clear_time < amber_left[nxt]) | ~can_stop, ~brake_ok)
+    go_amber &= (v > 3.0) | (dist_stop < -STOP_MARGIN)
+    st.committed |= has_next & amber[nxt] & go_amber
+    stop_light = has_next & ~st.committed & (~may_enter[nxt] | amber[nxt])
+    blocked = (net.conflict[nxt] & occupied[None, :]).any(axis=1) & has_next & (dist_stop >= stop_dist)
+    # the ego does not follow a slow vehicle into the intersection (it would sit there when the light changes)
+    lead_piece = np.where(lead >= 0, pieces[np.maximum(lead, 0), 0], -2)
+    lead_in_box = (lead_piece == pieces[:, 1]) | ((lead_piece == pieces[:, 2]) & (st.s[np.maximum(lead, 0)] < 12.0))
+    box = ego & has_next & lead_in_box & (v_lead < 3.0) & (dist_stop >= stop_dist)
+    return np.where(stop_light | blocked | box, dist_stop, np.inf), stop_dist
+
+
+def _crosswalk_stops(net: LaneNet, fleet: Fleet, st: _State, crowd, t: float, dt: float, pieces, off, stop_dist):
+    """Advance the crowd; gap to the stop point before a crosswalk in use on the current / next connector."""
+    if not len(net.cross_piece):
+        crowd.step(t, dt, net.walk(t), np.zeros(len(net.walk_cycle), dtype=bool))
+        return np.full(fleet.n, np.inf)
+    v = st.v
+    m_x = np.where(pieces[:, :2, None] == net.cross_piece[None, None, :], np.arange(2)[None, :, None], 9).min(axis=1)
+    on_x = m_x < 2  # (N, X)
+    dist_x = off[np.arange(fleet.n)[:, None], np.minimum(m_x, 1)] + net.cross_s_in[None, :] - fleet.front[:, None]
+    # in the zone, or already on the connector and not past the crossing: pedestrians let them pass
+    past = dist_x < -(net.cross_s_out - net.cross_s_in)[None, :] - fleet.length[:, None]
+    inside = on_x & ~past & ((dist_x <= 0) | (m_x == 0))
+    unstoppable = on_x & (dist_x > 0) & (dist_x < stop_dist[:, None] + 0.5) & (v[:, None] > 1.0)
+    within = (inside | unstoppable) & st.alive[:, None] & (fleet.kind != OBSTACLE)[:, None]
+    committed_walk = np.zeros(len(net.walk_cycle), dtype=bool)
+    np.logical_or.at(committed_walk, net.cross_walk, within.any(axis=0))
+    busy = crowd.step(t, dt, net.walk(t), committed_walk)  # (W,) crosswalks in use
+    yield_x = on_x & busy[net.cross_walk][None, :] & (dist_x > 0) & (dist_x >= stop_dist[:, None] - 0.5)
+    return np.where(yield_x, dist_x - STOP_MARGIN, np.inf).min(axis=1, initial=np.inf)
+
+
+def _start_lane_changes(net: LaneNet, fleet: Fleet, st: _State, want, pieces, cur_lane, need, pending, remaining):
+    """Begin the lane changes whose gap is accepted (few candidates a step: a loop over them)."""
+    for i in np.flatnonzero(want):
+        target = _target_lane(net, fleet, i, pieces[i, 0], cur_lane[i], need[i], pending[i], remaining[i])
+        if target < 0:
+            continue
+        # the ego changes lanes gently (≤ ~9° off the lane): a tracker replaying its poses must not overshoot
+        v = st.v[i]
+        length = float(max(45.0, 6.0 * v) if fleet.kind[i] == EGO else np.clip(4.0 * v, 25.0, 50.0))
+        if remaining[i] - fleet.front[i] < length + 5.0:
+            if not pending[i]:
+                continue
+            length = max(30.0 if fleet.kind[i] == EGO else 12.0, remaining[i] - fleet.front[i] - 8.0)
+            if remaining[i] < length + 1.0:  # could not finish before the road ends
+                continue
+        o_t = net.lane_offsets[pieces[i, 0], target]
+        if _gap_ok(net, fleet, i, pieces, st.s, st.d, st.v, st.alive, o_t, length):
+            st.lc[i], st.lc_from[i], st.lc_to[i], st.tau[i], st.lc_len[i] = True, st.d[i], o_t, 0.0, length
+
+
 def simulate(net: LaneNet, fleet: Fleet, t0: float, steps: int, dt: float, crowd=None) -> Trace:
     """Run ``steps`` steps from time t0 (s). ``crowd``: pedestrians (yielded to), or None."""
     n = fleet.n
-    k = np.zeros(n, dtype=np.int64)
-    s, v, d = (np.array(x, dtype=np.float64) for x in (fleet.init_s, fleet.init_v, fleet.init_d))
-    a = np.zeros(n)
-    lc = np.zeros(n, dtype=bool)
-    lc_from, lc_to, tau, lc_len, slope = np.zeros(n), np.zeros(n), np.zeros(n), np.ones(n), np.zeros(n)
-    committed = np.zeros(n, dtype=bool)
-    alive = np.ones(n, dtype=bool)
+    zeros = lambda dtype=np.float64: np.zeros(n, dtype=dtype)  # noqa: E731
+    st = _State(k=zeros(np.int64), s=np.array(fleet.init_s, dtype=np.float64), v=np.array(fleet.init_v, dtype=np.float64),
+                a=zeros(), d=np.array(fleet.init_d, dtype=np.float64), slope=zeros(), lc=zeros(bool), lc_from=zeros(),
+                lc_to=zeros(), tau=zeros(), lc_len=np.ones(n), committed=zeros(bool), alive=np.ones(n, dtype=bool))
     moving = fleet.kind != OBSTACLE
     rec = {name: np.zeros((steps, n)) for name in ("s", "d", "slope", "v", "a")}
     rec_k = np.zeros((steps, n), dtype=np.int64)
@@ -158,73 +249,35 @@ def simulate(net: LaneNet, fleet: Fleet, t0: float, steps: int, dt: float, crowd
     rows = np.arange(n)
     for step in range(steps):
         t = t0 + step * dt
-        pieces, off, lat, lengths = _ahead(net, fleet, k, s, d)
-        rec_k[step], rec_piece[step], rec_alive[step] = k, pieces[:, 0], alive
-        for name, value in (("s", s), ("d", d), ("slope", slope), ("v", v), ("a", a)):
-            rec[name][step] = value
-        gap, lead = _leaders(net, fleet, pieces, off, lat, lengths, s, d, alive, lc)
+        pieces, off, lat, lengths = _ahead(net, fleet, st.k, st.s, st.d)
+        rec_k[step], rec_piece[step], rec_alive[step] = st.k, pieces[:, 0], st.alive
+        for name in rec:
+            rec[name][step] = getattr(st, name)
+        gap, lead = _leaders(net, fleet, pieces, off, lat, lengths, st.s, st.d, st.alive, st.lc)
+        v, a = st.v, st.a
         v_lead = np.where(lead >= 0, v[np.maximum(lead, 0)], 0.0)
         v0 = _free_speed(net, fleet, pieces, off, lengths)
 
         # stop points: signals, occupied conflicting connectors, crosswalks in use, pending lane changes
+        stop_gap, stop_dist = _signal_stops(net, fleet, st, t, pieces, off, lead, v_lead)
+        if crowd is not None:
+            stop_gap = np.minimum(stop_gap, _crosswalk_stops(net, fleet, st, crowd, t, dt, pieces, off, stop_dist))
         on_road = ~net.is_conn[np.maximum(pieces[:, 0], 0)]
-        nxt = np.maximum(pieces[:, 1], 0)
-        has_next = (pieces[:, 1] >= 0) & on_road
-        dist_stop = off[:, 1] - fleet.front - STOP_MARGIN
-        may_enter, amber, amber_left = net.lights(t)
-        occupied = np.zeros(net.n_pieces, dtype=bool)
-        occupied[pieces[alive & moving, 0]] = True
-        # distance to stop for a sudden reason: agents brake up to 4 m/s² at once; the ego at 2.5 m/s² (3.5 for
-        # amber) after ramping its deceleration up at its jerk limit (about half the ramp time is lost)
-        ramp = np.where(fleet.kind == EGO, v * np.maximum(a + 2.5, 0.0) / (2 * fleet.jerk), 0.0)
-        stop_dist = ramp + v**2 / (2 * np.where(fleet.kind == EGO, 2.5, 4.0))
-        brake_ok = dist_stop >= ramp + v**2 / (2 * np.where(fleet.kind == EGO, 3.5, 3.0))
-        # the ego keeps going through amber only if it leaves the intersection before red, or cannot stop even
-        # braking hard (b_max, faster ramp); creeping vehicles always stop
-        hard_ramp = v * np.maximum(a + fleet.b_max, 0.0) / (2 * 3 * fleet.jerk)
-        can_stop = dist_stop >= hard_ramp + v**2 / (2 * fleet.b_max)
-        clear_time = (off[:, 1] + net.length[nxt] + fleet.rear) / np.maximum(v, 1.0)
-        go_amber = np.where(fleet.kind == EGO, (clear_time < amber_left[nxt]) | ~can_stop, ~brake_ok)
-        go_amber &= (v > 3.0) | (dist_stop < -STOP_MARGIN)
-        committed |= has_next & amber[nxt] & go_amber
-        stop_light = has_next & ~committed & (~may_enter[nxt] | amber[nxt])
-        blocked = (net.conflict[nxt] & occupied[None, :]).any(axis=1) & has_next & (dist_stop >= stop_dist)
-        # the ego does not follow a slow vehicle into the intersection (it would sit there when the light changes)
-        lead_piece = np.where(lead >= 0, pieces[np.maximum(lead, 0), 0], -2)
-        lead_in_box = (lead_piece == pieces[:, 1]) | ((lead_piece == pieces[:, 2]) & (s[np.maximum(lead, 0)] < 12.0))
-        box = (fleet.kind == EGO) & has_next & lead_in_box & (v_lead < 3.0) & (dist_stop >= stop_dist)
-        stop_gap = np.where(stop_light | blocked | box, dist_stop, np.inf)
-        if crowd is not None and not len(net.cross_piece):
-            crowd.step(t, dt, net.walk(t), np.zeros(len(net.walk_cycle), dtype=bool))
-        elif crowd is not None:
-            m_x = np.where(pieces[:, :2, None] == net.cross_piece[None, None, :], np.arange(2)[None, :, None], 9).min(axis=1)
-            on_x = m_x < 2  # (N, X)
-            dist_x = off[rows[:, None], np.minimum(m_x, 1)] + net.cross_s_in[None, :] - fleet.front[:, None]
-            # in the zone, or already on the connector and not past the crossing: pedestrians let them pass
-            past = dist_x < -(net.cross_s_out - net.cross_s_in)[None, :] - fleet.length[:, None]
-            inside = on_x & ~past & ((dist_x <= 0) | (m_x == 0))
-            unstoppable = on_x & (dist_x > 0) & (dist_x < stop_dist[:, None] + 0.5) & (v[:, None] > 1.0)
-            within = inside | unstoppable
-            committed_walk = np.zeros(len(net.walk_cycle), dtype=bool)
-            np.logical_or.at(committed_walk, net.cross_walk, (within & alive[:, None] & moving[:, None]).any(axis=0))
-            busy = crowd.step(t, dt, net.walk(t), committed_walk)  # (W,) crosswalks in use
-            yield_x = on_x & busy[net.cross_walk][None, :] & (dist_x > 0) & (dist_x >= stop_dist[:, None] - 0.5)
-            stop_gap = np.minimum(stop_gap, np.where(yield_x, dist_x - STOP_MARGIN, np.inf).min(axis=1, initial=np.inf))
         blk = np.minimum(np.maximum(pieces[:, 0], 0), net.n_blocks - 1)
-        cur_lane = np.argmin(np.abs(net.lane_offsets_padded[blk] - d[:, None]), axis=1)
-        need = fleet.exit_lane[rows, np.minimum(k, fleet.route.shape[1] - 1)]
-        pending = on_road & (need >= 0) & (cur_lane != need) & ~lc & moving
-        remaining = lengths[:, 0] - s
-        wait_at = np.where(fleet.kind == EGO, 50.0, 25.0)  # m before the road end to wait for a lane-change gap
+        cur_lane = np.argmin(np.abs(net.lane_offsets_padded[blk] - st.d[:, None]), axis=1)
+        need = fleet.exit_lane[rows, np.minimum(st.k, fleet.route.shape[1] - 1)]
+        pending = on_road & (need >= 0) & (cur_lane != need) & ~st.lc & moving
+        remaining = lengths[:, 0] - st.s
+        wait_at = np.where(fleet.kind == EGO, 60.0, 25.0)  # m before the road end to wait for a lane-change gap
         stop_gap = np.where(pending, np.minimum(stop_gap, remaining - fleet.front - wait_at), stop_gap)
 
-        # longitudinal control
-        # stop points need no time headway: IDM's braking term alone stops at about b_comf
-        acc = np.minimum(_idm(v, v0, gap, v_lead, fleet, fleet.gap0, fleet.headway), _idm(v, v0, stop_gap, 0.0, fleet, 0.5, 0.0))
+        # longitudinal control; stop points need no time headway: IDM's braking term alone stops at about b_comf
+        acc = np.minimum(_idm(v, v0, gap, v_lead, fleet, fleet.gap0, fleet.headway),
+                         _idm(v, v0, stop_gap, 0.0, fleet, 0.5, 0.0))
         urgent = acc < -1.5 * fleet.b_comf
         jerk = np.where(urgent, 3 * fleet.jerk, fleet.jerk) * dt
         acc = np.minimum(np.maximum(np.minimum(np.maximum(acc, a - jerk), a + jerk), -fleet.b_max), fleet.a_max)
-        acc = np.where(moving & alive, acc, 0.0)
+        acc = np.where(moving & st.alive, acc, 0.0)
         v_new = v + acc * dt
         ds = np.where(v_new >= 0, (v + v_new) / 2 * dt, v**2 / (2 * np.maximum(-acc, 1e-6)))
         v_new = np.maximum(v_new, 0.0)
@@ -233,47 +286,32 @@ def simulate(net: LaneNet, fleet: Fleet, t0: float, steps: int, dt: float, crowd
         clamp = ds > np.maximum(room, 0.0)
         ds = np.where(clamp, np.maximum(room, 0.0), ds)
         v_new = np.where(clamp, np.minimum(v_new, v_lead), v_new)
-        acc = np.where(moving & alive, (v_new - v) / dt, 0.0)
+        acc = np.where(moving & st.alive, (v_new - v) / dt, 0.0)
 
-        # lane changes in progress
-        tau = np.where(lc, tau + ds / lc_len, tau)
-        done = lc & (tau >= 1.0)
-        d = np.where(lc, lc_from + (lc_to - lc_from) * smootherstep(tau), d)
-        slope = np.where(lc & ~done, (lc_to - lc_from) * smootherstep_slope(tau) / lc_len, 0.0)
-        lc &= ~done
-
-        # new lane changes (few vehicles a step: a loop over candidates)
+        # lane changes in progress, then new ones
+        lc = st.lc
+        st.tau = np.where(lc, st.tau + ds / st.lc_len, st.tau)
+        done = lc & (st.tau >= 1.0)
+        st.d = np.where(lc, st.lc_from + (st.lc_to - st.lc_from) * smootherstep(st.tau), st.d)
+        st.slope = np.where(lc & ~done, (st.lc_to - st.lc_from) * smootherstep_slope(st.tau) / st.lc_len, 0.0)
+        st.lc = lc & ~done
         same_road = pieces[np.maximum(lead, 0), 0] == pieces[:, 0]
         slow_lead = (lead >= 0) & (gap < 40) & (v_lead < 0.6 * v0) & fleet.overtakes & same_road
-        want = on_road & moving & alive & ~lc & (pending | slow_lead) & ((rows + step) % 3 == 0)  # re-try every 0.3 s
-        for i in np.flatnonzero(want):
-            target = _target_lane(net, fleet, i, pieces[i, 0], cur_lane[i], need[i], pending[i], remaining[i])
-            if target < 0:
-                continue
-            # the ego changes lanes gently (≤ ~9° off the lane): a tracker replaying its poses must not overshoot
-            length = float(max(45.0, 6.0 * v[i]) if fleet.kind[i] == EGO else np.clip(4.0 * v[i], 25.0, 50.0))
-            if remaining[i] - fleet.front[i] < length + 5.0:
-                if not pending[i]:
-                    continue
-                length = max(12.0, remaining[i] - fleet.front[i] - 8.0)
-                if remaining[i] < length + 1.0:  # could not finish before the road ends
-                    continue
-            o_t = net.lane_offsets[pieces[i, 0], target]
-            if _gap_ok(net, fleet, i, pieces, s, d, v, alive, o_t, length):
-                lc[i], lc_from[i], lc_to[i], tau[i], lc_len[i] = True, d[i], o_t, 0.0, length
+        want = on_road & moving & st.alive & ~st.lc & (pending | slow_lead) & ((rows + step) % 3 == 0)  # every 0.3 s
+        _start_lane_changes(net, fleet, st, want, pieces, cur_lane, need, pending, remaining)
 
         # advance along the route
-        s = s + ds
-        v, a = v_new, acc
-        over = alive & moving & (s >= lengths[:, 0]) & (pieces[:, 0] >= 0)
-        s = np.where(over, s - lengths[:, 0], s)
-        k = np.where(over, k + 1, k)
-        alive &= k < fleet.route_len
-        kc = np.minimum(k, fleet.route.shape[1] - 1)
-        d = np.where(over, fleet.entry_offset[rows, kc], d)
-        slope = np.where(over, 0.0, slope)
-        lc &= ~over
-        committed &= ~over
+        s = st.s + ds
+        st.v, st.a = v_new, acc
+        over = st.alive & moving & (s >= lengths[:, 0]) & (pieces[:, 0] >= 0)
+        st.s = np.where(over, s - lengths[:, 0], s)
+        st.k = np.where(over, st.k + 1, st.k)
+        st.alive &= st.k < fleet.route_len
+        kc = np.minimum(st.k, fleet.route.shape[1] - 1)
+        st.d = np.where(over, fleet.entry_offset[rows, kc], st.d)
+        st.slope = np.where(over, 0.0, st.slope)
+        st.lc &= ~over
+        st.committed &= ~over
     return Trace(rec_k, rec_piece, rec["s"], rec["d"], rec["slope"], rec["v"], rec["a"], rec_alive)
 
 
