@@ -124,6 +124,31 @@ def _vocabulary(args) -> int:
     return 0
 
 
+def _add_positives(sub):
+    p = sub.add_parser("positives", help="feasible vocabulary entries per scene, spread by FPS → tables positives, positive_sets")
+    p.add_argument("--dataset", type=Path, required=True)
+    p.add_argument("--vocabulary-size", type=int, default=None, help="K of the vocabulary to score (default: the largest present)")
+    p.add_argument("--max-positives", type=int, default=32, help="P, positives kept per scene")
+    p.add_argument("--seed", type=int, default=0, help="seeds each scene's FPS start (with its token)")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--min-nc", type=float, default=1.0)
+    p.add_argument("--min-dac", type=float, default=1.0)
+    p.add_argument("--min-ddc", type=float, default=1.0)
+    p.add_argument("--min-progress", type=float, default=0.0, help="m along the PDM-Closed centreline; progress must exceed it")
+    p.set_defaults(func=_positives)
+
+
+def _positives(args) -> int:
+    from clear_data.positives import AdmissionThresholds
+    from pipelines.positives import PositivesConfig, run
+
+    thresholds = AdmissionThresholds(args.min_nc, args.min_dac, args.min_ddc, args.min_progress)
+    summary = run(PositivesConfig(args.dataset, args.vocabulary_size, args.max_positives, args.workers, args.seed,
+                                  thresholds=thresholds))
+    print(summary.render())
+    return 1 if summary.failed else 0
+
+
 def _add_pca(sub):
     p = sub.add_parser("pca", help="PCA basis of expert futures → table pca_basis")
     p.add_argument("--dataset", type=Path, required=True)
@@ -186,7 +211,7 @@ def _score(args) -> int:
     return 0 if valid.all() else 1
 
 
-SUBCOMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info, _add_metric_cache, _add_score, _add_vocabulary, _add_pca)
+SUBCOMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info, _add_metric_cache, _add_score, _add_vocabulary, _add_positives, _add_pca)
 
 
 def build_parser() -> argparse.ArgumentParser:

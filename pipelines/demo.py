@@ -25,6 +25,8 @@ class DemoConfig:
     logs: int = 4
     seed: int = 0
     workers: int = 2
+    vocabulary_size: int = 32  # the demo world has ~100 distinct expert futures
+    max_positives: int = 8
 
 
 def constant_velocity(speed: np.ndarray) -> np.ndarray:
@@ -52,7 +54,7 @@ def baseline_candidates(dataset: Dataset, path: Path) -> pa.Table:
 def run(config: DemoConfig) -> int:
     import polars as pl
 
-    from pipelines import ingest, metric_cache, pca, score, synth, vocabulary
+    from pipelines import ingest, metric_cache, pca, positives, score, synth, vocabulary
 
     start = time.perf_counter()
     out = Path(config.out)
@@ -75,7 +77,8 @@ def run(config: DemoConfig) -> int:
     print(frame.group_by("agent").agg(pl.len().alias("scenes"), *[pl.col(c).mean().round(3) for c in score.SCORE_COLUMNS[:7]])
           .sort("agent", descending=True))
 
-    print(vocabulary.run(vocabulary.VocabularyConfig(dataset_dir, size=32)).render())
+    print(vocabulary.run(vocabulary.VocabularyConfig(dataset_dir, size=config.vocabulary_size)).render())
+    print(positives.run(positives.PositivesConfig(dataset_dir, max_positives=config.max_positives, workers=config.workers)).render())
     print(pca.run(pca.PcaConfig(dataset_dir)).render())
 
     print(f"\nExample query:{EXAMPLE_SQL}")
