@@ -149,6 +149,29 @@ def _positives(args) -> int:
     return 1 if summary.failed else 0
 
 
+def _add_pools(sub):
+    p = sub.add_parser("pools", help="candidate pools per scene and scheme, PDM-scored, with k_opt labels")
+    p.add_argument("--dataset", type=Path, required=True)
+    p.add_argument("--generator", default=None, help="registered generator (default: drift-pca, pipelines/configs/pools.toml)")
+    p.add_argument("--scenes", default=None, help="SQL WHERE clause over the scenes table, e.g. \"log_name LIKE '2021.05%%'\"")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--backend", choices=("loky", "ray"), default="loky", help="ray: connect to RAY_ADDRESS or start a local Ray")
+    p.add_argument("--metrics", choices=("pdms", "epdms", "both"), default=None, help="default pdms (NAVSIM v1.1)")
+    p.add_argument("--config", type=Path, default=None, help="pools TOML (default pipelines/configs/pools.toml)")
+    p.add_argument("--figures", type=Path, default=None, help="write per-scene BEV PNGs and pools_summary.png here")
+    p.set_defaults(func=_pools)
+
+
+def _pools(args) -> int:
+    from pipelines.pools import PoolsConfig, run
+
+    config = PoolsConfig.from_toml(args.dataset, args.config, generator=args.generator, scenes=args.scenes,
+                                   workers=args.workers, backend=args.backend, metrics=args.metrics, figures_dir=args.figures)
+    summary = run(config)
+    print(summary.render())
+    return summary.exit_code
+
+
 def _add_pca(sub):
     p = sub.add_parser("pca", help="PCA basis of expert futures → table pca_basis")
     p.add_argument("--dataset", type=Path, required=True)
@@ -211,7 +234,7 @@ def _score(args) -> int:
     return 0 if valid.all() else 1
 
 
-SUBCOMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info, _add_metric_cache, _add_score, _add_vocabulary, _add_positives, _add_pca)
+SUBCOMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info, _add_metric_cache, _add_score, _add_vocabulary, _add_positives, _add_pca, _add_pools)
 
 
 def build_parser() -> argparse.ArgumentParser:

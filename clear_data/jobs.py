@@ -7,14 +7,17 @@ propagates.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Sequence
+from typing import Callable, Iterable, Iterator, Mapping, Sequence
 
 import pyarrow as pa
 from tqdm.auto import tqdm
 
-from clear_data.errors import ClearDataError
+from clear_data.errors import ClearDataError, ConfigError
+
+BACKENDS = ("loky", "ray")
 
 
 @dataclass
@@ -74,11 +77,17 @@ def run_shards(
     unit: str = "shard",
     progress: bool = True,
     complete: Callable[[str], bool] | None = None,
+    weights: Mapping[str, int] | None = None,
+    backend: str = "loky",
 ) -> JobSummary:
     """Run ``task(shard, *args)`` for every shard; results come back in shard order.
 
     ``complete(shard)`` is checked here first, so finished shards never reach a worker.
+    ``weights``: units of work per shard (e.g. scenes), so the bar shows units/s and an ETA.
+    ``backend``: ``loky`` (local processes) or ``ray`` (the same tasks on a Ray cluster).
     """
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
     start = time.perf_counter()
     results: dict[str, ShardResult] = {}
     order = list(shards)
@@ -88,20 +97,48 @@ def run_shards(
             results[shard] = ShardResult(shard, "skipped")
         else:
             shards.append(shard)
-    bar = tqdm(total=len(shards), desc=stage, unit=unit, disable=not progress, dynamic_ncols=True)
-    if workers <= 1 or len(shards) <= 1:
-        for shard in shards:
-            results[shard] = guarded(task, shard, *args)
-            bar.update()
+    weight = (lambda s: int(weights.get(s, 1))) if weights else (lambda s: 1)
+    bar = tqdm(total=sum(weight(s) for s in shards), desc=stage, unit=unit, disable=not progress, dynamic_ncols=True)
+    if backend == "ray":
+        stream = _ray_results(task, shards, args, workers) if shards else iter(())
+    elif workers <= 1 or len(shards) <= 1:
+        stream = (guarded(task, shard, *args) for shard in shards)
     else:
         from joblib import Parallel, delayed
 
         parallel = Parallel(n_jobs=workers, return_as="generator_unordered", backend="loky")
-        for result in parallel(delayed(guarded)(task, s, *args) for s in shards):
-            results[result.shard] = result
-            bar.update()
+        stream = parallel(delayed(guarded)(task, s, *args) for s in shards)
+    for result in stream:
+        results[result.shard] = result
+        bar.update(weight(result.shard))
     bar.close()
     return JobSummary(stage, [results[s] for s in order], time.perf_counter() - start)
+
+
+def _ray_results(task: Callable[..., ShardResult], shards: Sequence[str], args: tuple, workers: int) -> Iterator[ShardResult]:
+    """``guarded`` tasks on Ray, yielded as they finish. Connects to ``RAY_ADDRESS`` if set, reuses an
+    initialised Ray, else starts (and afterwards stops) a local one with ``workers`` CPUs."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise ConfigError("backend 'ray' needs the optional ray package: pip install 'clear-data[ray]'") from exc
+    started = not ray.is_initialized()
+    if started:
+        address = os.environ.get("RAY_ADDRESS")
+        if address:
+            ray.init(address=address)
+        else:
+            ray.init(num_cpus=max(workers, 1), include_dashboard=False)
+    try:
+        remote = ray.remote(num_cpus=1)(guarded)
+        shared = [ray.put(a) for a in args]  # shipped once, not once per shard
+        pending = [remote.remote(task, shard, *shared) for shard in shards]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def parallel_map(fn: Callable, items: Sequence, *args, workers: int = 1, desc: str = "", unit: str = "it",

@@ -54,7 +54,7 @@ def baseline_candidates(dataset: Dataset, path: Path) -> pa.Table:
 def run(config: DemoConfig) -> int:
     import polars as pl
 
-    from pipelines import ingest, metric_cache, pca, positives, score, synth, vocabulary
+    from pipelines import ingest, metric_cache, pca, pools, positives, score, synth, vocabulary
 
     start = time.perf_counter()
     out = Path(config.out)
@@ -80,9 +80,13 @@ def run(config: DemoConfig) -> int:
     print(vocabulary.run(vocabulary.VocabularyConfig(dataset_dir, size=config.vocabulary_size)).render())
     print(positives.run(positives.PositivesConfig(dataset_dir, max_positives=config.max_positives, workers=config.workers)).render())
     print(pca.run(pca.PcaConfig(dataset_dir)).render())
-
-    print(f"\nExample query:{EXAMPLE_SQL}")
-    print(pl.from_arrow(query(dataset, EXAMPLE_SQL)))
+    summary = pools.run(pools.PoolsConfig.from_toml(dataset_dir, workers=config.workers, figures_dir=out / "figures"))
+    print(summary.render())
+    for name, sql in {"scenes by maneuver": EXAMPLE_SQL, **pools.EXAMPLE_SQL}.items():
+        print(f"\n{name}:{sql}")
+        print(pl.from_arrow(query(dataset, sql)))
+    if summary.exit_code:
+        return summary.exit_code
     print(f"\ndemo finished in {time.perf_counter() - start:.1f} s; dataset at {dataset_dir}")
     print(f"try: clear-data info --dataset {dataset_dir}")
     return 0

@@ -1,0 +1,119 @@
+"""Pictures of pools: a bird's-eye view per scene (like CLEAR's Fig. 2) and a summary against α.
+
+Figures are drawn on a bare Agg canvas (no pyplot state), so they work in workers and on
+headless machines. Everything is in the scene's rear-axle frame: x forward, y left, metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import shapely
+from matplotlib import cm, colors
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection, PolyCollection
+from matplotlib.figure import Figure
+
+from clear_data.geometry import EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, EGO_WIDTH, box_corners
+
+
+@dataclass(frozen=True)
+class BevScene:
+    """What a BEV picture shows; global-frame inputs are moved into the ego frame when drawn."""
+
+    scene_token: str
+    ego_pose: np.ndarray  # (3,) global rear axle x, y, heading
+    drivable: np.ndarray  # (P,) shapely polygons, global frame
+    agents: np.ndarray  # (A, 5) global x, y, heading, length, width at t = 0
+    expert: np.ndarray  # (8, 3) ego frame
+    candidates: np.ndarray  # (M, 8, 3) ego frame
+    alpha: np.ndarray  # (M,)
+
+
+def to_ego(xy: np.ndarray, ego_pose: np.ndarray) -> np.ndarray:
+    """(..., 2) global points → ego rear-axle frame."""
+    c, s = np.cos(ego_pose[2]), np.sin(ego_pose[2])
+    d = np.asarray(xy, dtype=np.float64) - ego_pose[:2]
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def draw_bev(scene: BevScene, path: Path, extent_m: float = 50.0) -> Path:
+    """Map polygons, agent boxes, candidates coloured by α and the expert (stars) → PNG."""
+    fig = Figure(figsize=(7.0, 6.0))
+    ax = fig.add_subplot()
+    polygons = [to_ego(shapely.get_coordinates(shapely.get_exterior_ring(p)), scene.ego_pose) for p in scene.drivable]
+    ax.add_collection(PolyCollection(polygons, facecolor="#e6e6e6", edgecolor="#b0b0b0", linewidth=0.4, zorder=0))
+    if len(scene.agents):
+        a = scene.agents
+        corners = box_corners(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4])  # (A, 4, 2)
+        ax.add_collection(PolyCollection(list(to_ego(corners, scene.ego_pose)), facecolor="#f4a582",
+                                         edgecolor="#b2182b", linewidth=0.6, zorder=2))
+    ego = box_corners(np.array([EGO_REAR_AXLE_TO_CENTER]), np.zeros(1), np.zeros(1), np.array([EGO_LENGTH]), np.array([EGO_WIDTH]))
+    ax.add_collection(PolyCollection(list(ego), facecolor="#4393c3", edgecolor="#2166ac", zorder=3))
+    norm = colors.Normalize(0.0, 1.0)
+    origin = np.zeros((len(scene.candidates), 1, 2))
+    lines = np.concatenate([origin, scene.candidates[..., :2]], axis=1)  # (M, 9, 2)
+    order = np.argsort(scene.alpha, kind="stable")  # high α drawn on top
+    ax.add_collection(LineCollection(list(lines[order]), colors=cm.viridis(norm(scene.alpha[order])), linewidths=0.6,
+                                     alpha=0.45, zorder=4))
+    expert = np.concatenate([np.zeros((1, 2)), scene.expert[:, :2]])
+    ax.plot(expert[:, 0], expert[:, 1], color="#d6604d", linewidth=1.4, zorder=5)
+    ax.scatter(scene.expert[:, 0], scene.expert[:, 1], marker="*", s=90, color="#d6604d", edgecolor="black",
+               linewidth=0.5, zorder=6, label="expert")
+    far = max(extent_m, float(np.abs(scene.candidates[..., :2]).max(initial=0.0)) + 5.0)
+    ax.set_xlim(-0.3 * far, far)
+    ax.set_ylim(-0.65 * far, 0.65 * far)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x forward (m)")
+    ax.set_ylabel("y left (m)")
+    ax.set_title(f"scene {scene.scene_token}: {len(scene.candidates)} candidates", fontsize=9)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cm.viridis), ax=ax, label="α (attraction to the expert)")
+    return _save(fig, path)
+
+
+@dataclass(frozen=True)
+class SchemeSummary:
+    """Per (N, α) cell, averaged over scenes; arrays (R,) each."""
+
+    n: np.ndarray
+    alpha: np.ndarray
+    score_mean: np.ndarray
+    score_max: np.ndarray
+    diversity_m: np.ndarray
+    expert_distance_m: np.ndarray
+    metric: str = "pdms"
+    scenes: int = 0
+
+
+def draw_summary(summary: SchemeSummary, path: Path) -> Path:
+    """Score, diversity and distance to the expert against α, one line per N → PNG."""
+    fig = Figure(figsize=(13.0, 4.0))
+    axes = fig.subplots(1, 3)
+    for i, n in enumerate(np.unique(summary.n)):
+        rows = np.flatnonzero(summary.n == n)
+        rows = rows[np.argsort(summary.alpha[rows])]
+        color = cm.tab10(i)
+        a = summary.alpha[rows]
+        axes[0].plot(a, summary.score_mean[rows], "o-", color=color, label=f"N={n} mean")
+        axes[0].plot(a, summary.score_max[rows], "s--", color=color, label=f"N={n} best")
+        axes[1].plot(a, summary.diversity_m[rows], "o-", color=color, label=f"N={n}")
+        axes[2].plot(a, summary.expert_distance_m[rows], "o-", color=color, label=f"N={n}")
+    for ax, label in zip(axes, (summary.metric, "pairwise diversity (m)", "distance to expert (m)")):
+        ax.set_xlabel("α")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"pools over {summary.scenes} scenes: {summary.metric} (mean and best of N), diversity, distance to expert")
+    fig.tight_layout()
+    return _save(fig, path)

@@ -1,0 +1,79 @@
+"""One scene's pool: every scheme's candidates, their scores, the scheme statistics and k_opt.
+
+All candidates of the scene and the expert are scored in one batched call per metric, with one
+scoring context per scene; the scorer treats proposals independently except for EP, which pairs
+each with the PDM-Closed reference, so the expert riding in the batch changes nobody's score.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from clear_data.errors import SceneError
+from clear_data.pools.generator import Generator, GeneratorScene
+from clear_data.pools.labels import KOptRule, SchemeStats, k_opt, scheme_geometry, scheme_stats, scheme_values
+from clear_data.pools.metrics import PoolMetric, column, score_columns
+from clear_data.pools.schemes import SchemeGrid, scheme_seed
+
+
+@dataclass(frozen=True)
+class MetricLabels:
+    """One metric's view of a scene's pool."""
+
+    stats: SchemeStats  # (S,) fields
+    values: np.ndarray  # (S,) the k_opt rule's value per scheme
+    k_opt: int  # scheme id
+    expert: dict[str, np.ndarray]  # column → (1,) the expert's score and provenance
+
+
+@dataclass(frozen=True)
+class ScenePool:
+    """M = grid.total_candidates candidates, grouped by scheme id (``scheme_index`` ascending)."""
+
+    scene_token: str
+    num_positives: int
+    seeds: np.ndarray  # (S,) int64 per-scheme seeds
+    scheme_index: np.ndarray  # (M,) int64
+    candidate_index: np.ndarray  # (M,) int64 position within its scheme
+    poses: np.ndarray  # (M, 8, 3)
+    anchor: np.ndarray  # (M,) int64
+    latent: np.ndarray  # (M, D)
+    scores: dict[str, np.ndarray]  # column → (M,)
+    diversity: np.ndarray  # (S,) m
+    expert_distance: np.ndarray  # (S,) m
+    labels: dict[str, MetricLabels]  # metric name → labels
+
+
+def build_pool(scene: GeneratorScene, generator: Generator, grid: SchemeGrid, seed: int,
+               metrics: Sequence[PoolMetric], caches: Mapping[str, Any], rule: KOptRule) -> ScenePool:
+    """Generate, score and label one scene's pool. ``caches``: metric name → that scene's cache."""
+    schemes = grid.schemes
+    _, sizes = grid.scheme_arrays()
+    seeds = np.array([scheme_seed(seed, generator.name, scene.scene_token, s) for s in schemes], dtype=np.int64)
+    parts = [generator.generate(scene, s.alpha, s.n, int(sd)) for s, sd in zip(schemes, seeds)]  # one call per scheme
+    poses = np.concatenate([p.poses for p in parts])  # (M, 8, 3)
+    if len(poses) != grid.total_candidates:
+        raise SceneError(scene.scene_token, f"generator {generator.name!r} returned {len(poses)} candidates, "
+                         f"grid needs {grid.total_candidates}")
+    scheme_index = np.repeat(np.arange(len(schemes), dtype=np.int64), sizes)  # (M,)
+    candidate_index = np.concatenate([np.arange(n, dtype=np.int64) for n in sizes])  # (M,)
+    batch = np.concatenate([poses, scene.expert[None]])  # (M + 1, 8, 3): the expert rides last
+    m = len(poses)
+    scores: dict[str, np.ndarray] = {}
+    labels: dict[str, MetricLabels] = {}
+    for metric in metrics:
+        cache = caches[metric.name]
+        record = metric.score(cache, batch, metric.context(cache))
+        scores.update(score_columns(metric, record, slice(0, m)))
+        expert = score_columns(metric, record, slice(m, m + 1))
+        stats = scheme_stats(scores[column(metric.name, metric.name)], scores[column(metric.name, "nc")],
+                             scores[column(metric.name, "dac")], scheme_index, len(schemes))
+        values = scheme_values(stats, sizes, rule)
+        labels[metric.name] = MetricLabels(stats, values, int(k_opt(values, sizes, rule.tie_tolerance)), expert)
+    diversity, expert_distance = scheme_geometry(poses, scene.expert, scheme_index, sizes)
+    return ScenePool(scene.scene_token, scene.num_positives, seeds, scheme_index, candidate_index, poses,
+                     np.concatenate([p.anchor for p in parts]), np.concatenate([p.latent for p in parts]),
+                     scores, diversity, expert_distance, labels)

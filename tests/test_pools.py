@@ -1,0 +1,440 @@
+"""The pool job: 2,016 candidates over 18 schemes per scene, labels per scene, scores that match a
+direct rescoring, byte-identical reruns, kill-and-resume, the Ray backend, failing scenes that do
+not stop the job, schema validation, the k_opt rule on hand-made scheme tables, SQL and pictures.
+
+The fixture gives a copy of the synthetic world a metric cache (v1 and v2) for a few scenes of two
+logs, a PCA basis, a 64-entry vocabulary and positive sets; most runs use a small grid.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from clear_data.errors import ConfigError, SceneError, SchemaError, ShapeError
+from clear_data.pools import DriftPcaConfig, KOptRule, SchemeGrid, k_opt, scheme_stats, scheme_values
+from clear_data.pools.generator import GENERATORS, GeneratorSpec, register_generator
+from clear_data.pools.labels import SchemeStats
+from clear_data.tables import Dataset, load_schema
+
+SMALL = SchemeGrid(alphas=(0.0, 0.5, 1.0), sizes=(4, 8))
+CACHED = {0: 3, 1: 2}  # log rank → scenes with a metric cache
+TABLES = ("candidates", "schemes", "labels")
+
+
+def _copy(dataset: Dataset, parent: Path, name: str) -> Dataset:
+    shutil.copytree(dataset.root, parent / name)
+    return Dataset(parent / name)
+
+
+@pytest.fixture(scope="module")
+def base(world_dataset, tmp_path_factory):
+    """(dataset, cached tokens, one uncached token of a cached log)."""
+    from clear_data.maps.api import load_map_api
+    from clear_data.pdm.inputs import log_scene_inputs
+    from clear_data.pdm.metric_cache import build_metric_cache, caches_to_table
+    from clear_data.pdm.metric_cache_v2 import build_metric_cache_v2, caches_v2_to_table
+    from clear_data.trajectory.kinematic import sample_trajectories
+    from clear_data.trajectory.maneuvers import ManeuverConfig
+    from clear_data.trajectory.vocabulary import KMeansConfig, build_vocabulary
+    from pipelines import pca, positives
+    from pipelines.metric_cache import log_shards, stage_name
+    from pipelines.vocabulary import vocabulary_table
+
+    dataset = _copy(world_dataset, tmp_path_factory.mktemp("pools"), "ds")
+    splits = log_shards(dataset)
+    logs = sorted(splits)
+    cached, spare = [], None
+    for rank, count in CACHED.items():
+        log = logs[rank]
+        tokens = sorted(r["scene_token"] for r in dataset.read_shard("scenes", log, {"split": splits[log]},
+                                                                      columns=["scene_token"]).to_pylist())
+        spare = spare or tokens[count]
+        scenes = log_scene_inputs(dataset, splits[log], log, set(tokens[:count]))
+        maps = {s.map_location: load_map_api(dataset, s.map_location) for s in scenes}
+        v1 = [build_metric_cache(s, maps[s.map_location])[0] for s in scenes]
+        v2 = [build_metric_cache_v2(s, maps[s.map_location])[0] for s in scenes]
+        dataset.mark_done(stage_name("navsim_v1"), log, [dataset.write_shard("metric_cache_v1", caches_to_table(v1), log, {"split": splits[log]})])
+        dataset.mark_done(stage_name("navsim_v2"), log, [dataset.write_shard("metric_cache_v2", caches_v2_to_table(v2), log, {"split": splits[log]})])
+        cached += tokens[:count]
+    pca.run(pca.PcaConfig(dataset.root, n_components=4))
+    sample = sample_trajectories(2000, seed=3)
+    vocab = build_vocabulary(sample.poses, KMeansConfig(size=64, seed=0, max_iter=10))
+    dataset.write_shard("vocabulary", vocabulary_table(vocab, sample.speed0, ManeuverConfig())[0], "vocabulary", {"size": "64"})
+    positives.run(positives.PositivesConfig(dataset.root, max_positives=8, progress=False, logs=frozenset(logs[r] for r in CACHED)))
+    return dataset, tuple(sorted(cached)), spare
+
+
+def _in(tokens) -> str:
+    return "scene_token IN (" + ", ".join(f"'{t}'" for t in tokens) + ")"
+
+
+def _config(root, tokens, **kw):
+    from pipelines.pools import PoolsConfig
+
+    kw.setdefault("grid", SMALL)
+    kw.setdefault("scenes_per_file", 2)
+    return PoolsConfig.from_toml(root, scenes=_in(tokens), progress=False, **kw)
+
+
+def _files(dataset: Dataset) -> dict[str, bytes]:
+    """Every pools output file (parquet) by relative path."""
+    out = {}
+    for table in TABLES:
+        out.update({str(p.relative_to(dataset.root)): p.read_bytes() for p in dataset.files(table)})
+    out.update({str(p.relative_to(dataset.root)): p.read_bytes() for p in (dataset.root / "failures" / "stage=pools").glob("*.parquet")})
+    return out
+
+
+@pytest.fixture(scope="module")
+def small(base, tmp_path_factory):
+    """A clean small-grid run over the cached scenes plus one uncached scene."""
+    from pipelines.pools import run
+
+    dataset, cached, spare = base
+    dataset = _copy(dataset, tmp_path_factory.mktemp("small"), "ds")
+    summary = run(_config(dataset.root, cached + (spare,)))
+    return dataset, cached, spare, summary
+
+
+# -- pure pieces --------------------------------------------------------------------------------
+def test_scheme_stats_on_a_hand_made_pool():
+    score = np.array([0.9, 0.1, 0.5, 0.0, 1.0, 1.0, 0.2, 0.3, 0.4, 0.6, 0.7])
+    nc = np.array([1, 0, 1, 0, 1, 1, 1, 0.5, 1, 1, 1])
+    dac = np.array([1, 1, 0, 1, 1, 1, 1, 1, 1, 0, 1])
+    index = np.array([0, 0, 0, 0, 1, 1, 2, 2, 2, 2, 2])
+    stats = scheme_stats(score, nc, dac, index, 4)
+    np.testing.assert_allclose(stats.max[:3], [0.9, 1.0, 0.7])
+    np.testing.assert_allclose(stats.mean[:3], [0.375, 1.0, 0.44])
+    np.testing.assert_allclose(stats.top5_mean[:3], [0.375, 1.0, 0.44])  # ≤ 5 candidates: all of them
+    np.testing.assert_allclose(stats.share_nc0[:3], [0.5, 0.0, 0.0])  # NC = 0.5 is not NC = 0
+    np.testing.assert_allclose(stats.share_dac0[:3], [0.25, 0.0, 0.2])
+    assert np.isnan(stats.max[3]) and np.isnan(stats.mean[3])  # an empty scheme
+    many = scheme_stats(np.arange(8.0), np.ones(8), np.ones(8), np.zeros(8, int), 1)
+    assert many.top5_mean[0] == pytest.approx(5.0)  # mean of 7, 6, 5, 4, 3
+
+
+def test_k_opt_on_hand_made_scheme_tables():
+    sizes = np.array([16, 16, 64, 64, 256, 256])
+    values = np.array([
+        [0.7, 0.8, 0.9, 0.85, 0.95, 0.9],  # plain maximum: scheme 4
+        [0.9, 0.8, 0.9, 0.9, 0.9, 0.7],  # tie at 0.9 → cheapest N (16), scheme 0
+        [0.5, 0.6, 0.6, 0.6, 0.6, 0.6],  # tie among 16/64/256 → N = 16, scheme 1
+        [0.2, 0.2, 0.2, 0.2, 0.2, 0.2],  # all tied → scheme 0
+    ])
+    assert k_opt(values, sizes).tolist() == [4, 0, 1, 0]
+    assert k_opt(values[0], sizes) == 4  # one scene
+    assert k_opt(values, sizes, tie_tolerance=0.06).tolist() == [2, 0, 1, 0]  # 0.9 ties 0.95 within 0.06
+    stats = SchemeStats(max=values, mean=values / 2, top5_mean=values, share_nc0=values * 0, share_dac0=values * 0)
+    priced = scheme_values(stats, sizes, KOptRule(cost_per_candidate=1e-3))  # 0.95 − 0.256 < 0.9 − 0.064
+    assert k_opt(priced, sizes).tolist() == [2, 0, 1, 0]
+    assert k_opt(scheme_values(stats, sizes, KOptRule(value="mean")), sizes).tolist() == [4, 0, 1, 0]
+    unsorted = np.array([64, 16, 256, 16, 64, 256])  # cheapness is by N, not by position
+    assert k_opt(np.array([0.5, 0.5, 0.5, 0.5, 0.4, 0.1]), unsorted) == 1
+    with pytest.raises(ShapeError, match="NaN"):
+        k_opt(np.array([[0.1, np.nan, 0, 0, 0, 0]]), sizes)
+    with pytest.raises(ConfigError):
+        KOptRule(value="median")
+
+
+def test_config_file_defaults_match_the_documented_defaults(tmp_path):
+    from dataclasses import asdict
+
+    from pipelines.pools import PoolsConfig
+
+    config = PoolsConfig.from_toml(tmp_path)
+    assert config.grid == SchemeGrid() and config.grid.total_candidates == 2016
+    assert config.rule == KOptRule() and config.generator == "drift-pca" and config.metrics == "pdms"
+    assert config.generator_params == asdict(DriftPcaConfig())
+    assert PoolsConfig.from_toml(tmp_path, metrics="both", workers=None).metrics == "both"
+    with pytest.raises(ConfigError):
+        PoolsConfig.from_toml(tmp_path, metrics="bogus")
+
+
+def test_schema_docs_name_the_metric_version():
+    for table in TABLES:
+        schema = load_schema(table)
+        for f in schema.fields:
+            name = f.name.removeprefix("expert_")
+            if name.startswith("pdms"):
+                assert "NAVSIM v1.1 PDMS" in f.doc and f.nullable, f.name
+            if name.startswith("epdms"):
+                assert "NAVSIM v2 EPDMS" in f.doc and f.nullable, f.name
+        assert "metrics" in schema.names
+
+
+# -- the job ------------------------------------------------------------------------------------
+def test_small_run_tables_counts_and_failures(small):
+    dataset, cached, spare, summary = small
+    grid = SMALL
+    cand = dataset.read("candidates")  # validates every shard footer against its schema
+    assert cand.num_rows == len(cached) * grid.total_candidates
+    counts = cand.group_by(["scene_token", "scheme_id"]).aggregate([("candidate_index", "count")]).to_pylist()
+    _, sizes = grid.scheme_arrays()
+    assert all(r["candidate_index_count"] == sizes[r["scheme_id"]] for r in counts)
+    assert dataset.read("schemes").num_rows == len(cached) * grid.num_schemes
+    labels = dataset.read("labels")
+    assert sorted(labels.column("scene_token").to_pylist()) == list(cached)
+    assert set(labels.column("metrics").to_pylist()) == {"pdms"} and cand.column("epdms").null_count == cand.num_rows
+    failures = [f for f in dataset.read("failures").to_pylist() if f["stage"] == "pools"]
+    assert [(f["scene_token"], f["error_type"]) for f in failures] == [(spare, "SceneError")]
+    assert "no metric_cache_v1 row" in failures[0]["error"]
+    assert summary.exit_code == 1 and summary.failed_scenes == 1 and not summary.jobs.failed
+    assert len(list((dataset.root / "candidates").rglob("*.part*.parquet"))) == 3  # 3 + 2 scenes, 2 per part
+
+
+def test_scores_match_a_direct_rescoring_and_labels_are_consistent(small):
+    from clear_data.pdm.evaluate import score_candidates
+    from clear_data.pdm.metric_cache import caches_from_table
+    from clear_data.trajectory.experts import list_array_to_numpy
+
+    dataset, cached, _, _ = small
+    token = cached[0]
+    import pyarrow.compute as pc
+
+    cand = dataset.read("candidates")
+    cand = cand.filter(pc.equal(cand.column("scene_token"), token))
+    caches = caches_from_table(dataset.read("metric_cache_v1"))
+    cache = next(c for c in caches if c.scene_token == token)
+    poses = list_array_to_numpy(cand.column("poses"), (8, 3), "poses")
+    direct = score_candidates(cache, poses)
+    for name in ("nc", "dac", "ep", "ttc", "comfort"):
+        np.testing.assert_array_equal(cand.column(f"pdms_{name}").to_numpy(), getattr(direct, name))
+    np.testing.assert_array_equal(cand.column("pdms").to_numpy(), direct.pdms)
+    scene = dataset.read("scenes", columns=["scene_token", "future_poses"]).to_pylist()
+    expert = np.array(next(s["future_poses"] for s in scene if s["scene_token"] == token))
+    label = next(r for r in dataset.read("labels").to_pylist() if r["scene_token"] == token)
+    assert label["expert_pdms"] == score_candidates(cache, expert[None]).pdms[0]
+    best = [max(direct.pdms[cand.column("scheme_id").to_numpy() == k]) for k in range(SMALL.num_schemes)]
+    assert label["pdms_scheme_values"] == best == label["scheme_values"]
+    assert label["k_opt"] == int(k_opt(np.array(best), SMALL.scheme_arrays()[1]))
+    assert label["pdms_best"] == max(best) and label["k_opt_value"] == best[label["k_opt"]]
+
+
+def test_rerun_skips_and_second_run_gives_identical_bytes(small, base, tmp_path):
+    from pipelines.pools import run
+
+    dataset, cached, spare, _ = small
+    again = run(_config(dataset.root, cached + (spare,)))
+    assert again.jobs.count("skipped") == 2 and again.scenes == 0
+    fresh = _copy(base[0], tmp_path, "fresh")
+    run(_config(fresh.root, cached + (spare,)))
+    assert _files(fresh) == _files(dataset)
+    changed = run(_config(fresh.root, cached + (spare,), seed=1))  # another configuration redoes every log
+    assert changed.jobs.count("done") == 2 and _files(fresh) != _files(dataset)
+
+
+_CHILD = """
+import sys, json
+from clear_data.pools.schemes import SchemeGrid
+from pipelines.pools import PoolsConfig, run
+a = json.loads(sys.argv[1])
+run(PoolsConfig.from_toml(a["root"], scenes=a["scenes"], progress=False, scenes_per_file=2,
+                          grid=SchemeGrid(tuple(a["alphas"]), tuple(a["sizes"]))))
+"""
+
+
+def test_killed_job_resumes_to_identical_bytes(small, base, tmp_path):
+    from pipelines.pools import EXIT_HOOK, STAGE, run
+
+    dataset, cached, spare, _ = small
+    killed = _copy(base[0], tmp_path, "killed")
+    args = json.dumps({"root": str(killed.root), "scenes": _in(cached + (spare,)), "alphas": SMALL.alphas, "sizes": SMALL.sizes})
+    env = dict(os.environ, **{EXIT_HOOK: "1"})  # dies right after its first part file: mid-log, no done marker
+    proc = subprocess.run([sys.executable, "-c", _CHILD, args], env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 75, proc.stderr[-2000:]
+    assert len(killed.done_shards(STAGE)) == 0 and len(_files(killed)) == 3  # one part of each table, unfinished
+    summary = run(_config(killed.root, cached + (spare,)))
+    assert summary.jobs.count("done") == 2
+    assert _files(killed) == _files(dataset)
+
+
+def test_ray_backend_gives_identical_bytes(small, base, tmp_path):
+    ray = pytest.importorskip("ray")
+    from pipelines.pools import run
+
+    dataset, cached, spare, _ = small
+    other = _copy(base[0], tmp_path, "ray")
+    ray.init(num_cpus=2, include_dashboard=False)
+    try:
+        summary = run(_config(other.root, cached + (spare,), backend="ray", workers=2))
+    finally:
+        ray.shutdown()
+    assert summary.jobs.count("done") == 2
+    assert _files(other) == _files(dataset)
+
+
+def test_loky_workers_give_identical_bytes(small, base, tmp_path):
+    from pipelines.pools import run
+
+    dataset, cached, spare, _ = small
+    other = _copy(base[0], tmp_path, "loky")
+    run(_config(other.root, cached + (spare,), workers=2))
+    assert _files(other) == _files(dataset)
+
+
+def test_failing_scene_is_recorded_and_the_job_goes_on(base, tmp_path):
+    from clear_data.pools.generator import build_generator
+    from pipelines.pools import run
+
+    dataset, cached, _ = base
+    dataset = _copy(dataset, tmp_path, "failing")
+    victim = cached[1]
+
+    class Fragile:
+        name = "fragile-test"
+
+        def __init__(self, inner):
+            self.inner = inner
+
+        def describe(self):
+            return {"generator": self.name, "inner": self.inner.describe()}
+
+        def generate(self, scene, alpha, n, seed):
+            if scene.scene_token == victim:
+                raise SceneError(scene.scene_token, "generator exploded on purpose")
+            return self.inner.generate(scene, alpha, n, seed)
+
+    register_generator(GeneratorSpec("fragile-test", ("pca_basis",),
+                                     lambda resources, params: Fragile(build_generator("drift-pca", resources, params))))
+    try:
+        summary = run(_config(dataset.root, cached, generator="fragile-test"))
+    finally:
+        GENERATORS.pop("fragile-test")
+    assert summary.exit_code == 1 and summary.failed_scenes == 1 and summary.scenes == len(cached) - 1
+    rows = [r for r in dataset.read("failures").to_pylist() if r["stage"] == "pools"]
+    assert [(r["scene_token"], r["error_type"]) for r in rows] == [(victim, "SceneError")]
+    assert "exploded on purpose" in rows[0]["error"]
+    assert sorted(dataset.read("labels").column("scene_token").to_pylist()) == sorted(set(cached) - {victim})
+
+
+def test_a_bug_is_not_swallowed(base, tmp_path):
+    from pipelines.pools import run
+
+    dataset, cached, _ = base
+
+    class Buggy:
+        name = "buggy-test"
+
+        def describe(self):
+            return {"generator": self.name}
+
+        def generate(self, scene, alpha, n, seed):
+            raise ZeroDivisionError("a bug, not a named error")
+
+    register_generator(GeneratorSpec("buggy-test", (), lambda resources, params: Buggy()))
+    try:
+        with pytest.raises(ZeroDivisionError):
+            run(_config(_copy(dataset, tmp_path, "buggy").root, cached[:1], generator="buggy-test"))
+    finally:
+        GENERATORS.pop("buggy-test")
+
+
+def test_bad_scene_filter_and_malformed_tables_raise_named_errors(small):
+    from pipelines.pools import PoolsConfig, run
+
+    dataset, cached, _, _ = small
+    with pytest.raises(ConfigError, match="WHERE clause"):
+        run(PoolsConfig.from_toml(dataset.root, scenes="no_such_column = 1", progress=False))
+    labels = dataset.read_shard("labels", f"{dataset.read('labels').column('log_name')[0]}.part00000",
+                                {"split": "synthetic"})
+    with pytest.raises(SchemaError, match="missing"):
+        dataset.write_shard("labels", labels.drop_columns(["k_opt"]), "bad", {"split": "synthetic"})
+    cand = dataset.read("candidates").slice(0, 4).drop_columns(["split"])
+    import pyarrow as pa
+
+    from clear_data.navsim.records import nested
+
+    short = cand.set_column(cand.schema.get_field_index("poses"), "poses", nested(np.zeros((4, 7, 3)), pa.float64()))
+    with pytest.raises(ShapeError, match="expected length 8"):
+        dataset.write_shard("candidates", short, "bad", {"split": "synthetic"})
+
+
+def test_real_grid_sql_examples_and_figures(base, tmp_path):
+    from pipelines.pools import EXAMPLE_SQL, draw_figures, run
+
+    from clear_data.tables.sql import query
+
+    dataset, cached, _ = base
+    dataset = _copy(dataset, tmp_path, "full")
+    two = cached[:1] + cached[-1:]  # one scene of each log
+    summary = run(_config(dataset.root, two, grid=SchemeGrid(), scenes_per_file=16))
+    assert summary.exit_code == 0 and summary.candidates == 2 * 2016
+    per_scene = query(dataset, "SELECT scene_token, count(*) AS c, count(DISTINCT scheme_id) AS s FROM candidates GROUP BY 1").to_pylist()
+    assert sorted(r["scene_token"] for r in per_scene) == sorted(two) and all(r["c"] == 2016 and r["s"] == 18 for r in per_scene)
+    assert query(dataset, "SELECT count(*) AS c FROM labels").to_pylist() == [{"c": 2}]
+    for name, sql in EXAMPLE_SQL.items():
+        assert query(dataset, sql).num_rows > 0 or name == "expert_beats_all", name
+    geometry = query(dataset, "SELECT alpha, avg(diversity_m) AS d, avg(expert_distance_m) AS e FROM schemes GROUP BY 1 ORDER BY 1").to_pydict()
+    assert geometry["d"][0] > 2 * geometry["d"][-1] and geometry["e"][0] > 2 * geometry["e"][-1]
+    paths = draw_figures(dataset, tmp_path / "figures", scenes=2)
+    assert len(paths) == 3 and all(p.stat().st_size > 10_000 and p.read_bytes()[:4] == b"\x89PNG" for p in paths)
+
+
+def test_both_metrics_keep_pdms_and_add_epdms(small, base, tmp_path):
+    from pipelines.pools import run
+
+    dataset, cached, _, _ = small
+    both = _copy(base[0], tmp_path, "both")
+    summary = run(_config(both.root, cached, metrics="both"))
+    assert summary.exit_code == 0
+    one, two = dataset.read("candidates"), both.read("candidates")
+    for name in ("pdms", "pdms_nc", "pdms_ep", "poses", "seed"):
+        assert one.column(name).equals(two.column(name)), name
+    assert two.column("epdms").null_count == 0 and set(two.column("metrics").to_pylist()) == {"pdms,epdms"}
+    assert np.isnan(two.column("epdms_ec").to_numpy()).all()  # no same-candidate pairing across scenes in pools
+    labels = both.read("labels")
+    assert labels.column("epdms_k_opt").null_count == 0 and labels.column("expert_epdms").null_count == 0
+    assert set(labels.column("label_metric").to_pylist()) == {"pdms"}
+
+
+def test_epdms_alone_matches_the_both_run(small, base, tmp_path):
+    from pipelines.pools import run
+
+    dataset, cached, _, _ = small
+    only = _copy(base[0], tmp_path, "epdms")
+    both = _copy(base[0], tmp_path, "both2")
+    run(_config(only.root, cached[:1], metrics="epdms"))
+    run(_config(both.root, cached[:1], metrics="both"))
+    a, b = only.read("candidates"), both.read("candidates")
+    assert a.column("pdms").null_count == a.num_rows and a.column("epdms").equals(b.column("epdms"))
+    labels = only.read("labels").to_pylist()[0]
+    assert labels["label_metric"] == "epdms" and labels["pdms_k_opt"] is None and labels["k_opt"] == labels["epdms_k_opt"]
+    assert only.read("schemes").column("pdms_max").null_count == SMALL.num_schemes
+
+
+def test_scene_without_positives_pools_the_jittered_expert(base, tmp_path, monkeypatch):
+    import pipelines.pools as pools
+    from clear_data.positives import ScenePositives
+
+    dataset, cached, _ = base
+    dataset = _copy(dataset, tmp_path, "bare")
+    bare = cached[0]
+    real = pools.load_positives
+
+    def without_one(ds, split, log):
+        out = real(ds, split, log)
+        if bare in out:
+            p = out[bare]
+            out[bare] = ScenePositives(bare, np.zeros((0, 8, 3)), p.expert, np.zeros(0, np.int64), np.zeros(0, object))
+        return out
+
+    monkeypatch.setattr(pools, "load_positives", without_one)
+    summary = pools.run(_config(dataset.root, cached[:2]))
+    assert summary.exit_code == 0
+    cand = dataset.read("candidates").to_pydict()
+    anchors = np.array(cand["anchor"])[np.array(cand["scene_token"]) == bare]
+    assert len(anchors) == SMALL.total_candidates and (anchors == -1).all()
+    labels = {r["scene_token"]: r for r in dataset.read("labels").to_pylist()}
+    assert labels[bare]["num_positives"] == 0 and labels[cached[1]]["num_positives"] > 0
+    schemes = [r for r in dataset.read("schemes").to_pylist() if r["scene_token"] == bare]
+    assert all(r["anchors_used"] == 0 for r in schemes)
+    by_alpha = {r["alpha"]: r["expert_distance_m"] for r in schemes if r["n"] == 8}
+    assert by_alpha[0.0] > by_alpha[1.0]  # the jitter shrinks as α → 1
