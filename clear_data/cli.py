@@ -195,16 +195,17 @@ def _pca(args) -> int:
 def _add_metric_cache(sub):
     p = sub.add_parser("metric-cache", help="PDM-Closed reference, drivable map and GT observation per scene")
     p.add_argument("--dataset", type=Path, required=True)
-    p.add_argument("--version", default="navsim_v1", help="navsim_v1 (PDMS) or navsim_v2 (EPDMS)")
+    p.add_argument("--version", choices=("navsim_v1", "navsim_v2"), default="navsim_v1",
+                   help="navsim_v1 (for PDMS) or navsim_v2 (for EPDMS); the two caches coexist")
     p.add_argument("--workers", type=int, default=1)
     p.set_defaults(func=_metric_cache)
 
 
 def _metric_cache(args) -> int:
-    from pipelines.metric_cache import MetricCacheConfig, run, stage_name
+    from pipelines.metric_cache import BUILDERS, MetricCacheConfig, run
 
     summary = run(MetricCacheConfig(args.dataset, args.version, args.workers))
-    print(summary.render([f"metric_cache_{args.version[-2:]}", "failures"]))
+    print(summary.render([BUILDERS[args.version][2], "failures"]))
     return 1 if summary.failed or summary.rows("failures") else 0
 
 
@@ -216,7 +217,11 @@ def _add_score(sub):
     p.add_argument("--candidates", type=Path, required=True, help="scene_token, candidate_id, poses (8 x [x, y, heading])")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--metric", choices=("pdms",), default="pdms")
+    p.add_argument("--metric", choices=("pdms", "epdms"), default="pdms",
+                   help="pdms: NAVSIM v1.1 PDMS; epdms: NAVSIM v2 one-stage EPDMS")
+    p.add_argument("--human-filter", choices=("on", "off"), default="on", help="epdms: the human penalty filter")
+    p.add_argument("--ec-pairs", choices=("same-id",), default=None,
+                   help="epdms: EC of candidate k against candidate k of the preceding adjacent scene of the log")
     p.set_defaults(func=_score)
 
 
@@ -226,7 +231,7 @@ def _score(args) -> int:
     from pipelines.score import ScoreConfig, run
 
     table = run(ScoreConfig(args.candidates, args.out, args.navsim_logs, args.maps_root, args.dataset,
-                            args.workers, args.metric))
+                            args.workers, args.metric, args.human_filter == "on", args.ec_pairs))
     valid = np.asarray(table.column("valid"))
     metric = table.column(args.metric).to_numpy(zero_copy_only=False)
     print(f"score: {len(valid)} candidates, {int(valid.sum())} scored, mean {args.metric} "

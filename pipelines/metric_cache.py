@@ -16,14 +16,14 @@ from clear_data.maps.api import load_map_api
 from clear_data.pdm.config import PRESETS
 from clear_data.pdm.inputs import log_scene_inputs
 from clear_data.pdm.metric_cache import build_metric_cache, caches_to_table
+from clear_data.pdm.metric_cache_v2 import build_metric_cache_v2, caches_v2_to_table
 from clear_data.tables import Dataset
 
-BUILDERS = {"navsim_v1": (build_metric_cache, caches_to_table, "metric_cache_v1")}
-
-
-def register(version: str, build, to_table, table: str) -> None:
-    """Add a metric-cache flavour (the v2 cache registers itself here)."""
-    BUILDERS[version] = (build, to_table, table)
+# metric version → (builder, rows → table, table name); v1 and v2 caches coexist, named by version
+BUILDERS = {
+    "navsim_v1": (build_metric_cache, caches_to_table, "metric_cache_v1"),
+    "navsim_v2": (build_metric_cache_v2, caches_v2_to_table, "metric_cache_v2"),
+}
 
 
 @dataclass(frozen=True)

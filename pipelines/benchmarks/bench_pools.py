@@ -43,11 +43,7 @@ def prepare(work: Path, logs: int, frames: int, workers: int, metrics: str) -> P
     t = time.perf_counter()
     metric_cache.run(metric_cache.MetricCacheConfig(root, workers=workers, progress=False))
     if metrics != "pdms":
-        if "navsim_v2" not in metric_cache.BUILDERS:  # until the CLI registers the v2 cache itself
-            from clear_data.pdm.metric_cache_v2 import build_metric_cache_v2, caches_v2_to_table
-
-            metric_cache.register("navsim_v2", build_metric_cache_v2, caches_v2_to_table, "metric_cache_v2")
-        metric_cache.run(metric_cache.MetricCacheConfig(root, "navsim_v2", workers=1, progress=False))  # registered here only
+        metric_cache.run(metric_cache.MetricCacheConfig(root, "navsim_v2", workers=workers, progress=False))
     print(f"metric cache ready in {time.perf_counter() - t:.1f} s")
     from clear_data.tables import Dataset
 

@@ -11,25 +11,46 @@ import shapely
 from scipy.spatial import cKDTree
 
 from clear_data.pdm.metrics.footprint import CENTER
+from clear_data.pdm.path import _point_to_segment
 
 
-def beyond_line(points: np.ndarray, line: shapely.LineString, limit: float, margin: float = 1e-9) -> np.ndarray:
+NEAR_VERTICES = 6  # vertices fetched per undecided point; fewer than needed → shapely decides
+
+
+def beyond_line(points: np.ndarray, line: shapely.LineString, limit: float) -> np.ndarray:
     """``Point.distance(line) > limit`` for many points, exact.  (..., 2) → (...) bool
 
-    The distance to the nearest vertex ``d_v`` brackets the line distance d:
-    sqrt(d_v² − h²) ≤ d ≤ d_v with h half the longest segment. Only points whose bracket
-    straddles the limit (within ``margin``) are settled by shapely itself.
+    With h half the longest segment, the distance to the nearest vertex ``d_v`` brackets the
+    line distance d: sqrt(d_v² − h²) ≤ d ≤ d_v. Points the bracket cannot settle get the
+    GEOS point-to-segment distance (same float operations) over the segments touching their
+    nearest vertices: the closest point's segment has an end within d_v + h, so when the
+    ``NEAR_VERTICES``-th nearest vertex lies farther, the minimum is exact; otherwise, and at
+    the limit itself, shapely decides.
     """
     points = np.asarray(points, dtype=np.float64)
     flat = points.reshape(-1, 2)
-    vertices = shapely.get_coordinates(line)
-    half = 0.5 * float(np.max(np.hypot(*np.diff(vertices, axis=0).T))) if len(vertices) > 1 else 0.0
-    d_vertex, _ = cKDTree(vertices).query(flat)  # (M,)
-    lower = np.sqrt(np.maximum(d_vertex * d_vertex - half * half, 0.0))
-    out = lower > limit + margin
-    unsure = ~out & (d_vertex > limit - margin)
-    if unsure.any():
-        out[unsure] = shapely.distance(shapely.points(flat[unsure]), line) > limit
+    vertices = shapely.get_coordinates(line)  # (K, 2)
+    K = len(vertices)
+    half = 0.5 * float(np.max(np.hypot(*np.diff(vertices, axis=0).T))) if K > 1 else 0.0
+    tree = cKDTree(vertices)
+    sure_beyond = float(np.sqrt(limit * limit + half * half)) * (1 + 1e-12) + 1e-9  # d_v above this: d > limit
+    d_vertex, _ = tree.query(flat, distance_upper_bound=sure_beyond)  # (M,) inf when no vertex that close
+    out = d_vertex > sure_beyond
+    unsure = np.flatnonzero(~out & (d_vertex > limit))  # d_v ≤ limit: d ≤ d_v, not beyond
+    if len(unsure):
+        k = min(NEAR_VERTICES, K)
+        d_near, near = tree.query(flat[unsure], k=k)  # (U, k)
+        d_near, near = d_near.reshape(len(unsure), k), near.reshape(len(unsure), k)
+        seg = np.concatenate([np.maximum(near - 1, 0), np.minimum(near, K - 2)], axis=1)  # (U, 2k) segments at each vertex
+        p = flat[unsure][:, None, :]
+        a, b = vertices[seg], vertices[seg + 1]  # (U, 2k, 2)
+        d = _point_to_segment(p[..., 0], p[..., 1], a[..., 0], a[..., 1], b[..., 0], b[..., 1]).min(axis=1)  # (U,)
+        complete = (k == K) | (d_near[:, -1] > d_vertex[unsure] + half)
+        settled = complete & (d != limit)
+        out[unsure[settled]] = d[settled] > limit
+        rest = unsure[~settled]
+        if len(rest):
+            out[rest] = shapely.distance(shapely.points(flat[rest]), line) > limit
     return out.reshape(points.shape[:-1])
 
 

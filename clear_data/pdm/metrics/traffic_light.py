@@ -13,8 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from clear_data.geometry import EGO_HALF_LENGTH, EGO_HALF_WIDTH
 from clear_data.pdm.metrics.footprint import CENTER
 from clear_data.pdm.records import Observation
+
+
+REACH = float(np.hypot(EGO_HALF_LENGTH, EGO_HALF_WIDTH)) + 1e-6  # m, centre to corner, with rounding slack
 
 
 @dataclass(frozen=True)
@@ -32,15 +36,22 @@ def traffic_light_compliance(coords: np.ndarray, observation: Observation) -> Tl
     if not len(observation.red_light_tokens):
         return TlcResult(np.ones(N), first, token)
     corners = coords[:, :, :CENTER]  # (N, T, 4, 2) ring FL RL RR FR
-    lo, hi = corners.min(axis=2), corners.max(axis=2)  # (N, T, 2)
+    cx, cy = coords[:, :, CENTER, 0], coords[:, :, CENTER, 1]  # (N, T)
     present = observation.red_light_present[:T]  # (T, R)
     for r, polygon in enumerate(observation.red_light_polygons):  # R red lane connectors, a handful
         x0, y0, x1, y1 = shapely.bounds(polygon)
-        near = present[None, :, r] & (lo[..., 0] <= x1) & (hi[..., 0] >= x0) & (lo[..., 1] <= y1) & (hi[..., 1] >= y0)
+        # broad phase on the centre (corners lie within EGO_RADIUS of it), then the corners' box
+        near = present[None, :, r] & (cx >= x0 - REACH) & (cx <= x1 + REACH) & (cy >= y0 - REACH) & (cy <= y1 + REACH)
         n, t = np.nonzero(near)  # (K,)
+        quads = corners[n, t]  # (K, 4, 2)
+        lo, hi = quads.min(axis=1), quads.max(axis=1)
+        box = (lo[:, 0] <= x1) & (hi[:, 0] >= x0) & (lo[:, 1] <= y1) & (hi[:, 1] >= y0)  # touching counts
+        n, t, quads = n[box], t[box], quads[box]
         if not len(n):
             continue
-        hit = shapely.intersects(shapely.polygons(corners[n, t]), polygon)  # (K,)
+        exact = shapely.from_wkb(shapely.to_wkb(polygon))  # a private copy to prepare
+        shapely.prepare(exact)
+        hit = shapely.intersects(exact, shapely.polygons(quads))  # (K,)
         n, t = n[hit], t[hit].astype(np.float64)
         earlier = t < first[n]  # a later light at the same step keeps the earlier column
         order = np.lexsort((-t, n))  # per proposal, the earliest step last: fancy assignment keeps it
