@@ -1,4 +1,4 @@
-"""PDM drivable-area map (spec §3) and its queries, answered by an exact grid index (``point_index``).
+"""PDM drivable-area map (spec §3) and its queries, answered by an exact, lazily classified grid index (``point_index``).
 
 ``points_in_polygons`` / ``is_in_layer`` must equal shapely ``contains`` (strict interior) for every
 point, yet a pool asks about ~400k points; see ``clear_data.pdm.point_index`` for how.
@@ -67,7 +67,10 @@ class DrivableIndex:
 
 
 def index_drivable_map(dmap: DrivableMap, center_xy, half_extent: float = 128.0, cell: float = 0.25) -> DrivableIndex:
-    """Grid-classify the map's polygons within ±half_extent of ``center_xy`` (the initial ego centre)."""
+    """Index the map's polygons on a grid over ±half_extent of ``center_xy`` (the initial ego centre).
+
+    Cheap (a few ms): grid tiles are classified when queries first touch them, and remembered.
+    """
     return DrivableIndex(dmap, index_polygons(dmap.polygons, center_xy, half_extent, cell))
 
 

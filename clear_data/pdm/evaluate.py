@@ -18,7 +18,7 @@ from clear_data.pdm.boxes import ego_center_pose
 from clear_data.pdm.metric_cache import MetricCache
 from clear_data.pdm.path import PDMPath
 from clear_data.pdm.scorer import ScoringContext, aggregate_pdms, ep_paired, proposal_metrics
-from clear_data.pdm.simulator import simulate
+from clear_data.pdm.simulator import simulate, simulate_batches
 from clear_data.pdm.trajectory import candidate_poses, sample_poses, sample_times_us
 
 
@@ -52,19 +52,24 @@ def scoring_context(cache: MetricCache, index: DrivableIndex | None = None) -> S
     return ScoringContext(cache.observation, index, PDMPath.from_poses(cache.centerline), cache.route_lane_ids)
 
 
+def reference_poses(cache: MetricCache, config: PdmConfig = NAVSIM_V1) -> np.ndarray:
+    """The PDM-Closed trajectory sampled at the 41 proposal instants.  → (1, 41, 3)"""
+    sample_t = sample_times_us(cache.ego.time_us, config.proposal_sampling)
+    return sample_poses(cache.pdm_closed_time_us, cache.pdm_closed_poses[None], sample_t)
+
+
 def reference_states(cache: MetricCache, config: PdmConfig = NAVSIM_V1) -> np.ndarray:
     """The PDM-Closed trajectory sampled at the 41 proposal instants and simulated.  → (1, 41, 11)"""
-    sample_t = sample_times_us(cache.ego.time_us, config.proposal_sampling)
-    reference = sample_poses(cache.pdm_closed_time_us, cache.pdm_closed_poses[None], sample_t)
-    return simulate(reference, cache.ego)
+    return simulate(reference_poses(cache, config), cache.ego)
 
 
 def score_candidates(cache: MetricCache, poses: np.ndarray, config: PdmConfig = NAVSIM_V1,
                      context: ScoringContext | None = None) -> CandidateScores:
     """PDMS of candidates (N, 8, 3) given in the ego rear-axle frame at t = 0.5 … 4 s."""
     context = context if context is not None else scoring_context(cache)
-    candidates = simulate(candidate_poses(poses, cache.ego, config.proposal_sampling), cache.ego)  # (N, 41, 11)
-    states = np.concatenate([reference_states(cache, config), candidates])  # (1 + N, 41, 11)
+    reference, candidates = simulate_batches(  # (1, 41, 11), (N, 41, 11): each as a lone ``simulate`` call
+        [reference_poses(cache, config), candidate_poses(poses, cache.ego, config.proposal_sampling)], cache.ego)
+    states = np.concatenate([reference, candidates])  # (1 + N, 41, 11)
     metrics = proposal_metrics(states, context, config.scorer, config.proposal_sampling)
     reference_masked = float(metrics.progress_raw[0] * metrics.multiplicative[0])
     cand = _slice(metrics, slice(1, None))

@@ -68,10 +68,56 @@ def _candidate_segments(vertices: np.ndarray, points: np.ndarray, chunk: int = 8
     dy = points[:, None, 1] - center[None, :, 1]
     d = np.sqrt(dx * dx + dy * dy)
     upper = (d + radius).min(axis=1)  # (M,)
-    pt, ch = np.nonzero(d - radius <= (upper * (1 + 1e-12) + 1e-9)[:, None])
+    keep = d - radius <= (upper * (1 + 1e-12) + 1e-9)[:, None]
+    pt, ch = np.unravel_index(np.flatnonzero(keep), keep.shape)  # = np.nonzero, 2x faster
     seg = ch[:, None] * chunk + np.arange(chunk)[None]  # (Q, chunk)
     keep = seg < S
     return np.broadcast_to(pt[:, None], seg.shape)[keep], seg[keep]
+
+
+_NEAREST = 8  # candidate segments per point from the k-d tree
+_TREE_POINTS = 512  # query points from which the k-d tree pays
+
+
+def _nearest_segments(vertices: np.ndarray, points: np.ndarray, k: int = _NEAREST) -> tuple[np.ndarray, np.ndarray]:
+    """(point, segment) pairs, grouped by point with segments ascending, holding every segment at minimum distance.
+
+    Candidates are the k segments with the nearest midpoints. The nearest midpoint's distance U
+    bounds the minimum distance, and a segment within U of p has its midpoint within U + H (H the
+    longest half segment); so when the k-th midpoint is farther than U + H, the k hold them all.
+    The other points take the exhaustive chunk search.
+    """
+    from scipy.spatial import cKDTree
+
+    a, b = vertices[:-1], vertices[1:]
+    S = len(a)
+    k = min(k, S)
+    half = 0.5 * np.sqrt((b[:, 0] - a[:, 0]) ** 2 + (b[:, 1] - a[:, 1]) ** 2)
+    finite = np.flatnonzero(np.isfinite(points[:, 0]) & np.isfinite(points[:, 1]))  # NaN / inf: the chunk search
+    d, seg = cKDTree(0.5 * (a + b)).query(points[finite], k=k)  # (F, k) ascending distance
+    d, seg = d.reshape(len(finite), k), seg.reshape(len(finite), k)
+    reach = (d[:, 0] + half.max()) * (1 + 1e-9) + 1e-9
+    complete = np.full(len(finite), True) if k == S else d[:, -1] > reach
+    pt = np.repeat(finite[complete], k)
+    seg = np.sort(seg[complete], axis=1).reshape(-1)
+    todo = np.ones(len(points), dtype=bool)
+    todo[finite[complete]] = False
+    rest = np.flatnonzero(todo)
+    if len(rest):
+        r_pt, r_seg = _candidate_segments(vertices, points[rest])
+        order = np.argsort(np.concatenate([pt, rest[r_pt]]), kind="stable")  # both grouped: merging keeps segment order
+        pt, seg = np.concatenate([pt, rest[r_pt]])[order], np.concatenate([seg, r_seg])[order]
+    return pt, seg
+
+
+def _unique_points(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct rows of (M, 2) points and the index of each row's copy (a sort; ``np.unique`` hashes, slowly)."""
+    order = np.lexsort((points[:, 1], points[:, 0]))
+    p = points[order]
+    new = np.r_[True, (p[1:, 0] != p[:-1, 0]) | (p[1:, 1] != p[:-1, 1])]
+    back = np.empty(len(points), dtype=np.int64)
+    back[order] = np.cumsum(new) - 1
+    return p[new], back
 
 
 def locate_points(vertices: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -80,12 +126,12 @@ def locate_points(vertices: np.ndarray, points: np.ndarray) -> np.ndarray:
     GEOS scans every segment and keeps the first with strictly smaller distance; we evaluate the
     same float expressions on the few segments that can hold the minimum.
     """
-    keys, back = np.unique(np.ascontiguousarray(points, dtype=np.float64).view(np.complex128)[:, 0], return_inverse=True)
-    points = np.column_stack([keys.real, keys.imag])  # deduplicated: proposals share their first state
+    points, back = _unique_points(np.asarray(points, dtype=np.float64))  # deduplicated: proposals share their first state
     a, b = vertices[:-1], vertices[1:]  # (S, 2) segments
     seg_len = np.sqrt((b[:, 0] - a[:, 0]) * (b[:, 0] - a[:, 0]) + (b[:, 1] - a[:, 1]) * (b[:, 1] - a[:, 1]))
     start = np.concatenate([[0.0], np.cumsum(seg_len)[:-1]])  # running sum, as GEOS accumulates it
-    pt, seg = _candidate_segments(vertices, points)
+    # many points: a k-d tree of segment midpoints; few: the chunk search (the tree costs ~1 ms to build)
+    pt, seg = (_nearest_segments if len(points) > _TREE_POINTS else _candidate_segments)(vertices, points)
     px, py = points[pt, 0], points[pt, 1]
     ax, ay, bx, by = a[seg, 0], a[seg, 1], b[seg, 0], b[seg, 1]
     dist = _point_to_segment(px, py, ax, ay, bx, by)
@@ -101,7 +147,7 @@ def locate_points(vertices: np.ndarray, points: np.ndarray) -> np.ndarray:
     first = at_min[np.r_[True, pt[at_min][1:] != pt[at_min][:-1]]]
     out = np.full(len(points), np.nan)
     out[pt[first]] = measure[first]
-    return out[back.reshape(-1)]
+    return out[back]
 
 
 @dataclass(frozen=True)

@@ -50,8 +50,8 @@ def pdm_closed_trajectory(scene: SceneInputs, map_api: MapApi, drivable: Drivabl
     """The metric cache's PDM-Closed trajectory.
 
     ``drivable`` is the map built around the initial ego centre (the cache stores the same one);
-    pass its ``drivable_index`` when the caller has built it anyway (it costs more than the
-    planner). ``scorer`` defaults to the internal scorer of ``config.version``.
+    pass its ``drivable_index`` when the caller has built it anyway (its classified tiles are
+    reused). ``scorer`` defaults to the internal scorer of ``config.version``.
     """
     scorer = scorer if scorer is not None else scorer_for(config)
     ego = scene.ego_state(0)

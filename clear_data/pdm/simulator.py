@@ -195,11 +195,12 @@ def _horizon_sums(h: int) -> _HorizonSums:
     return _HorizonSums(k.sum(), (k * k).sum(), *pair_sums, weights)
 
 
-def _track(s, ref, v_ref, kappa, cfg: TrackerConfig, wheel_base: float):
+def _track(s, ref, v_ref, kappa_sums, cfg: TrackerConfig, wheel_base: float):
     """One ``BatchLQRTracker.track_trajectory`` step → (acceleration, steering rate), each (N,).
 
     s: (11, N) current states. ref: (x, y, heading, cos, sin) of the reference at the same index,
-    (N,) each. v_ref: (N,) profile velocity ``horizon`` steps ahead. kappa: (H, N) curvature window.
+    (N,) each. v_ref: (N,) profile velocity ``horizon`` steps ahead. kappa_sums: (5, N) the
+    curvature window contracted with ``_horizon_sums(H).kappa_weights``.
 
     The lateral system ``e_H = A e_0 + B u + g`` is the product of H steps
     ``[[1, a_k, 0], [0, 1, b_k], [0, 0, 1]]`` (a = u dt, b = u dt/L), with B += (0, 0, dt) and
@@ -225,7 +226,7 @@ def _track(s, ref, v_ref, kappa, cfg: TrackerConfig, wheel_base: float):
     c = _horizon_sums(h)
     sv = accel * dt  # linearisation speed u_k = v + k·sv
     vv, vs, ss = v * v, v * sv, sv * sv
-    k0, k1, k2, k3, k4 = c.kappa_weights @ kappa  # (5, N); small enough for single-threaded BLAS
+    k0, k1, k2, k3, k4 = kappa_sums
     a01 = dt * (h * v + c.s1 * sv)
     a12 = a01 / wheel_base
     a02 = dt * dt / wheel_base * (c.p0 * vv + c.p1 * vs + c.p2 * ss)
@@ -273,34 +274,58 @@ def _propagate(s, accel, steering_rate, step_s: float, cfg: BicycleConfig, out: 
     out[ANGULAR_ACCEL] = (out[ANGULAR_VEL] - s[ANGULAR_VEL]) / step_s
 
 
+def _reference_poses(reference, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    reference = np.asarray(reference, dtype=np.float64)
+    if reference.ndim != 3 or reference.shape[1] < t or reference.shape[2] not in (3, STATE_SIZE):
+        raise ShapeError(f"simulate: reference must be (N, ≥{t}, 3 or 11), got {reference.shape}")
+    ref_x, ref_y, ref_h = np.ascontiguousarray(reference[:, :t, :3].transpose(2, 1, 0))  # (T, N) each
+    if not (np.isfinite(ref_x).all() and np.isfinite(ref_y).all() and np.isfinite(ref_h).all()):
+        raise ShapeError("simulate: reference poses hold non-finite values")
+    return ref_x, ref_y, ref_h
+
+
 def simulate(reference: np.ndarray, ego: EgoState, config: SimulatorConfig = NAVSIM_SIMULATOR) -> np.ndarray:
     """``PDMSimulator.simulate_proposals``: track reference poses from the initial ego state.
 
     reference: (N, T ≥ num_poses+1, 11) state arrays or (N, T, 3) poses; only x, y, heading of the
     first num_poses+1 are used. → (N, num_poses+1, 11); state 0 is the initial ego state.
     """
-    reference = np.asarray(reference, dtype=np.float64)
+    return simulate_batches([reference], ego, config)[0]
+
+
+def simulate_batches(references, ego: EgoState, config: SimulatorConfig = NAVSIM_SIMULATOR) -> list[np.ndarray]:
+    """``simulate`` of each batch (same ego), bit for bit, sharing one time loop.
+
+    The per-step arithmetic is elementwise, so it runs over every batch's proposals at once (a
+    single reference costs as much as the loop's overhead, ~7 ms); the velocity fit and the
+    curvature contraction, whose float sums may depend on the batch shape, run per batch
+    exactly as a lone ``simulate`` call runs them.
+    """
     t = config.num_poses + 1
-    if reference.ndim != 3 or reference.shape[1] < t or reference.shape[2] not in (3, STATE_SIZE):
-        raise ShapeError(f"simulate: reference must be (N, ≥{t}, 3 or 11), got {reference.shape}")
-    ref_x, ref_y, ref_h = np.ascontiguousarray(reference[:, :t, :3].transpose(2, 1, 0))  # (T, N) each
-    if not (np.isfinite(ref_x).all() and np.isfinite(ref_y).all() and np.isfinite(ref_h).all()):
-        raise ShapeError("simulate: reference poses hold non-finite values")
+    poses = [_reference_poses(r, t) for r in references]  # (T, N_b) x, y, heading per batch
     tracker = replace(config.tracker, discretization_time_s=config.interval_s)  # as PDMSimulator does
     step_s = config.bicycle.step_s(config.interval_s)
     h = tracker.tracking_horizon
-    n = reference.shape[0]
+    weights = _horizon_sums(h).kappa_weights  # (5, H)
 
-    ref_cos, ref_sin = np.cos(ref_h), np.sin(ref_h)  # (T, N)
-    velocity, curvature = _fit_profiles(ref_x, ref_y, ref_h, ref_cos, ref_sin, tracker)  # (M, N), M = T-1
+    trig = [(np.cos(ref_h), np.sin(ref_h)) for _, _, ref_h in poses]  # (T, N_b)
+    fits = [_fit_profiles(*p, *c, tracker) for p, c in zip(poses, trig)]  # (M, N_b) velocity, curvature
+    ref_x, ref_y, ref_h = (np.concatenate([p[k] for p in poses], axis=1) for k in range(3))  # (T, N)
+    ref_cos, ref_sin = (np.concatenate([c[k] for c in trig], axis=1) for k in range(2))
+    velocity = np.concatenate([v for v, _ in fits], axis=1)  # (M, N)
     m = velocity.shape[0]
+    n = ref_x.shape[1]
 
     states = np.empty((t, STATE_SIZE, n))  # (T, 11, N)
     states[0] = ego_state_array(ego)[:, None]
     for i in range(config.num_poses):
         j = min(i + h, m - 1)
         window = np.minimum(np.arange(i, i + h), j)  # κ[i:j], then κ[j] repeated
+        # (5, N): per batch, single-threaded BLAS on the batch's own (H, N_b) window
+        kappa_sums = np.concatenate([weights @ curvature[window] for _, curvature in fits], axis=1)
         ref = (ref_x[i], ref_y[i], ref_h[i], ref_cos[i], ref_sin[i])
-        accel, steering_rate = _track(states[i], ref, velocity[j], curvature[window], tracker, config.bicycle.wheel_base_m)
+        accel, steering_rate = _track(states[i], ref, velocity[j], kappa_sums, tracker, config.bicycle.wheel_base_m)
         _propagate(states[i], accel, steering_rate, step_s, config.bicycle, states[i + 1])
-    return states.transpose(2, 0, 1)  # (N, T, 11) view of the state-major buffer
+    out = states.transpose(2, 0, 1)  # (N, T, 11) view of the state-major buffer
+    ends = np.cumsum([p[0].shape[1] for p in poses])
+    return [out[e - p[0].shape[1]:e] for e, p in zip(ends, poses)]

@@ -68,7 +68,8 @@ def relative_angle(ego_pose: np.ndarray, track_xy: np.ndarray) -> np.ndarray:
         return np.arccos(np.cos(ego_pose[:, 2]) * u[:, 0] + np.sin(ego_pose[:, 2]) * u[:, 1])
 
 
-_GROUP = 64  # proposals per broad-phase box
+_GROUP_BITS = 6
+_GROUP = 1 << _GROUP_BITS  # proposals per broad-phase box
 
 
 def near_pairs(ego_x: np.ndarray, ego_y: np.ndarray, obj_x: np.ndarray, obj_y: np.ndarray, valid: np.ndarray,
@@ -89,10 +90,12 @@ def near_pairs(ego_x: np.ndarray, ego_y: np.ndarray, obj_x: np.ndarray, obj_y: n
     with np.errstate(invalid="ignore"):
         dx = np.maximum(np.maximum(lo_x[..., None] - obj_x, obj_x - hi_x[..., None]), 0.0)  # (G, T, A)
         dy = np.maximum(np.maximum(lo_y[..., None] - obj_y, obj_y - hi_y[..., None]), 0.0)
-        g_k, t_k, a_k = np.nonzero(valid & (dx * dx + dy * dy <= reach * reach))  # (L,) blocks worth testing
+        block = valid & (dx * dx + dy * dy <= reach * reach)
+        g_k, t_k, a_k = np.unravel_index(np.flatnonzero(block), block.shape)  # (L,) blocks worth testing; 2x np.nonzero
         ddx = gx[g_k, :, t_k] - obj_x[t_k, a_k][:, None]  # (L, 64)
         ddy = gy[g_k, :, t_k] - obj_y[t_k, a_k][:, None]
-        k, i = np.nonzero(ddx * ddx + ddy * ddy <= (reach * reach)[a_k][:, None])
+        near = np.flatnonzero(ddx * ddx + ddy * ddy <= (reach * reach)[a_k][:, None])  # row-major, as np.nonzero
+    k, i = near >> _GROUP_BITS, near & (_GROUP - 1)
     return order[g_k[k] * _GROUP + i], t_k[k], a_k[k]
 
 

@@ -26,26 +26,38 @@ class EgoAreas:
     bits: np.ndarray  # (N, T, 5, W) uint64 polygons containing each footprint point (for v2 metrics)
 
 
+_ROWS = 1 << 14  # (proposal, step) rows per pass: the per-corner temporaries stay in cache
+
+
+def _flags(words: np.ndarray, area, lanes, route, any_word, count):
+    """(R, 5[, W]) corner and centre bits → multiple lanes, non-drivable, oncoming, (R,) each."""
+    covered = np.zeros(len(words), dtype=np.int64)  # corners inside some area polygon
+    union = np.zeros_like(words[:, 0])  # lanes holding ≥ 1 corner
+    common = ~union  # lanes holding all 4 corners
+    for corner in range(CENTER):
+        b = words[:, corner]
+        covered += any_word(b & area)
+        in_lanes = b & lanes
+        union |= in_lanes
+        common &= in_lanes
+    return (count(union) > 1) & ~any_word(common), covered < 4, ~any_word(words[:, CENTER] & route)
+
+
 def ego_areas(index: DrivableIndex, coords: np.ndarray, route_lane_ids) -> EgoAreas:
     """Flags from the 4 corners (lanes, area) and the centre (route).  coords (N, T, 5, 2)"""
     bits = contained_bits(index, coords)  # (N, T, 5, W)
     area = index.type_bits(AREA_TYPES)
     lanes = index.type_bits(LANE_TYPES)
     route = lanes & index.token_bits(route_lane_ids)
-    if bits.shape[-1] == 1:  # one word: drop the word axis, small-axis reductions are slow
-        words, area, lanes, route = bits[..., 0], area[0], lanes[0], route[0]
+    N, T, _, W = bits.shape
+    words = bits.reshape(N * T, 5, W)
+    if W == 1:  # one word: drop the word axis, small-axis reductions are slow
+        words, area, lanes, route = words[..., 0], area[0], lanes[0], route[0]
         any_word, count = (lambda x: x != 0), np.bitwise_count
     else:
-        words = bits
         any_word, count = (lambda x: x.any(axis=-1)), (lambda x: np.bitwise_count(x).sum(axis=-1))
-    covered = np.zeros(bits.shape[:2], dtype=np.int64)  # (N, T) corners inside some area polygon
-    union = np.zeros_like(words[:, :, 0])  # lanes holding ≥ 1 corner
-    common = ~union  # lanes holding all 4 corners
-    for corner in range(CENTER):
-        b = words[:, :, corner]
-        covered += any_word(b & area)
-        union |= b & lanes
-        common &= b & lanes
-    multiple = (count(union) > 1) & ~any_word(common)
-    oncoming = ~any_word(words[:, :, CENTER] & route)
-    return EgoAreas(multiple, covered < 4, oncoming, bits)
+    multiple, non_drivable, oncoming = (np.empty(N * T, dtype=bool) for _ in range(3))
+    for r in range(0, N * T, _ROWS):
+        multiple[r:r + _ROWS], non_drivable[r:r + _ROWS], oncoming[r:r + _ROWS] = _flags(
+            words[r:r + _ROWS], area, lanes, route, any_word, count)
+    return EgoAreas(multiple.reshape(N, T), non_drivable.reshape(N, T), oncoming.reshape(N, T), bits)

@@ -37,19 +37,32 @@ class EgoFootprint:
     sin: np.ndarray
 
 
+_POSES = 1 << 13  # poses per pass: the per-corner temporaries stay in cache
+
+
 def ego_footprint(states: np.ndarray) -> EgoFootprint:
     """Corners and centre with NAVSIM's float order: centre + (lat·cos(h+π/2) + lon·cos h)."""
-    h = states[..., HEADING]
-    cos, sin = np.cos(h), np.sin(h)
+    if states.ndim < 2:  # a single state
+        one = ego_footprint(states[None])
+        return EgoFootprint(one.coords[0], one.cx[0], one.cy[0], one.cos[0], one.sin[0])
+    shape = states.shape[:-1]  # (N, T)
+    coords = np.empty(shape + (5, 2))  # (N, T, 5, 2)
+    cx, cy, cos, sin = (np.empty(shape) for _ in range(4))
     half_pi = np.pi / 2.0
-    cos_lat, sin_lat = np.cos(h + half_pi), np.sin(h + half_pi)  # not ∓sin/cos: the official floats
-    cx = states[..., X] + EGO_REAR_AXLE_TO_CENTER * cos
-    cy = states[..., Y] + EGO_REAR_AXLE_TO_CENTER * sin
-    coords = np.empty(h.shape + (5, 2))  # (N, T, 5, 2)
-    for i, (lon, lat) in enumerate(zip(_LON, _LAT)):  # translate_lon_lat
-        np.add(cx, (lat * cos_lat) + (lon * cos), out=coords[..., i, 0])
-        np.add(cy, (lat * sin_lat) + (lon * sin), out=coords[..., i, 1])
-    coords[..., CENTER, 0], coords[..., CENTER, 1] = cx, cy
+    per = max(1, _POSES // max(1, int(np.prod(shape[1:]))))  # leading rows per pass (states may be N-fastest)
+    for r in range(0, shape[0], per):
+        rows = slice(r, r + per)
+        h = states[rows, ..., HEADING]
+        c, s = np.cos(h), np.sin(h)
+        cos_lat, sin_lat = np.cos(h + half_pi), np.sin(h + half_pi)  # not ∓sin/cos: the official floats
+        x = np.add(states[rows, ..., X], EGO_REAR_AXLE_TO_CENTER * c, out=cx[rows])
+        y = np.add(states[rows, ..., Y], EGO_REAR_AXLE_TO_CENTER * s, out=cy[rows])
+        out = coords[rows]
+        for i, (lon, lat) in enumerate(zip(_LON, _LAT)):  # translate_lon_lat
+            np.add(x, (lat * cos_lat) + (lon * c), out=out[..., i, 0])
+            np.add(y, (lat * sin_lat) + (lon * s), out=out[..., i, 1])
+        out[..., CENTER, 0], out[..., CENTER, 1] = x, y
+        cos[rows], sin[rows] = c, s
     return EgoFootprint(coords, cx, cy, cos, sin)
 
 
