@@ -12,7 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from clear_data.cli import main as cli
-from clear_data.errors import LogFormatError, SchemaError
+from clear_data.errors import SchemaError
 from clear_data.geometry import absolute_to_relative, yaw_from_quaternion
 from clear_data.navsim.log import load_pickle, read_log
 from clear_data.navsim.scenes import SceneFilter, cut_scenes

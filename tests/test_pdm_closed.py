@@ -17,7 +17,7 @@ from clear_data.pdm.centerline import centerline_lanes, discrete_centerline, sta
 from clear_data.pdm.closed_observation import closed_observation
 from clear_data.pdm.config import NAVSIM_V1, NAVSIM_V2
 from clear_data.pdm.drivable import build_drivable_map
-from clear_data.pdm.boxes import ego_center_pose
+from clear_data.geometry import ego_center_pose
 from clear_data.pdm.inputs import SceneInputs, log_scene_inputs
 from clear_data.pdm.path import PDMPath
 from clear_data.pdm.pdm_closed import pdm_closed_trajectory

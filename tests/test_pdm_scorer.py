@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 import shapely
 
-from clear_data.geometry import ego_center
+from clear_data.geometry import ego_center_pose
 from clear_data.maps.api import load_map_api
 from clear_data.pdm.drivable import build_drivable_map, index_drivable_map, points_in_polygons
 from clear_data.pdm.inputs import log_scene_inputs
@@ -41,7 +41,7 @@ def conformance(set_a, set_a_dataset):
     for row in pdm:
         inputs = {s.token: s for s in log_scene_inputs(set_a_dataset, SPLIT, row["log_name"], {row["scene_token"]})}
         scene = inputs[row["scene_token"]]
-        center = ego_center(scene.ego_state(0).rear_axle)
+        center = ego_center_pose(scene.ego_state(0).rear_axle)[:2]
         dmap = build_drivable_map(load_map_api(set_a_dataset, scene.map_location), center)
         context = ScoringContext(gt_observation(scene), index_drivable_map(dmap, center),
                                  PDMPath.from_poses(np.asarray(row["centerline"])), tuple(row["route_lane_ids"]))

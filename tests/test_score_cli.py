@@ -8,7 +8,6 @@ import pyarrow.parquet as pq
 import pytest
 
 from clear_data.cli import main as cli
-from clear_data.navsim.records import nested
 from clear_data.tables import load_schema
 
 

@@ -3,6 +3,7 @@ frame format, ingest, route/ego consistency and variety."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import pickle
@@ -14,12 +15,16 @@ import pyogrio
 import pytest
 import shapely
 
-from clear_data.geometry import (EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, EGO_WIDTH, box_corners, ego_center,
-                                 yaw_from_quaternion)
+from clear_data.geometry import box_corners, ego_corners, yaw_from_quaternion
+from clear_data.synth.actors import spawn_fleet
 from clear_data.synth.gpkg_writer import LAYERS
+from clear_data.synth.lanenet import build_lanenet
 from clear_data.synth.log_writer import CAMERAS, dumps
 from clear_data.synth.maps import build_map
 from clear_data.synth.params import LOCATIONS, SynthParams
+from clear_data.synth.timing import ego_arrivals, ego_signal_plan
+from clear_data.synth.traffic import free_flow
+from clear_data.trajectory.maneuvers import MANEUVER_NAMES
 from pipelines.synth import SynthConfig, run
 
 LOGS, FRAMES, SEED = 4, 16, 11  # one log per location
@@ -53,6 +58,14 @@ def synth_world(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("synth_world")
     summary = run(SynthConfig(out=out, logs=LOGS, seed=SEED, frames=FRAMES))
     assert len(summary.logs) == LOGS and summary.scenes > 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def default_world(tmp_path_factory) -> Path:
+    """``clear-data synth`` with its defaults (8 logs of 40 frames, seed 0): the embedded demo / test data."""
+    out = tmp_path_factory.mktemp("default_world")
+    run(SynthConfig(out=out))
     return out
 
 
@@ -213,21 +226,23 @@ def test_ego_motion_route_and_utm_coordinates(synth_world):
             assert all(r in polys for r in f["roadblock_ids"])
 
 
-def test_expert_stays_on_the_pdm_drivable_area_and_hits_nothing(synth_world):
+@pytest.mark.parametrize("world_name", ["synth_world", "default_world"])
+def test_expert_stays_on_the_pdm_drivable_area_and_hits_nothing(world_name, request):
     """The logged ego footprint: corners inside roadblock / intersection / carpark polygons (PDM DAC), no box touched."""
-    for frames in _frames(synth_world):
+    world = request.getfixturevalue(world_name)
+    areas = {}
+    ego = shapely.Polygon(ego_corners(np.zeros(3)))
+    for frames in _frames(world):
         loc = next(loc for loc in LOCATIONS if loc.name == frames[0]["map_location"])
-        path = _gpkg(synth_world, loc)
-        area = shapely.union_all([g for layer in ("lane_groups_polygons", "intersections", "carpark_areas")
-                                  for g in _layer_geoms(path, layer).values()])
+        if loc.name not in areas:
+            path = _gpkg(world, loc)
+            areas[loc.name] = shapely.union_all([g for layer in ("lane_groups_polygons", "intersections", "carpark_areas")
+                                                 for g in _layer_geoms(path, layer).values()])
         pose = np.array([[*f["ego2global_translation"][:2], yaw_from_quaternion(f["ego2global_rotation"])] for f in frames])
-        centre = ego_center(pose)
-        corners = box_corners(centre[:, 0], centre[:, 1], pose[:, 2], EGO_LENGTH, EGO_WIDTH)  # (F, 4, 2)
-        assert shapely.contains_xy(area, corners[..., 0], corners[..., 1]).all()
-        ego = shapely.Polygon(box_corners(EGO_REAR_AXLE_TO_CENTER, 0.0, 0.0, EGO_LENGTH, EGO_WIDTH))
-        for f in frames:
-            b = f["anns"]["gt_boxes"]
-            assert not shapely.intersects(ego, shapely.polygons(box_corners(b[:, 0], b[:, 1], b[:, 6], b[:, 3], b[:, 4]))).any()
+        corners = ego_corners(pose)  # (F, 4, 2)
+        assert shapely.contains_xy(areas[loc.name], corners[..., 0], corners[..., 1]).all()
+        b = np.concatenate([f["anns"]["gt_boxes"] for f in frames])  # (K, 7) every frame's boxes, ego frame
+        assert not shapely.intersects(ego, shapely.polygons(box_corners(b[:, [0, 1, 6]], b[:, 3] / 2.0, b[:, 4] / 2.0))).any()
 
 
 def test_world_variety(synth_world):
@@ -262,3 +277,69 @@ def test_ingest_of_a_small_world(synth_world, tmp_path):
     scenes = Dataset(tmp_path / "ds").read("scenes")
     assert scenes.num_rows == LOGS * (FRAMES - 13)
     assert all(len(r) > 0 for r in scenes["roadblock_ids"].to_pylist())
+
+
+def test_default_world_shows_the_maneuvers_the_toolkit_labels(default_world, tmp_path):
+    """CLEAR trains maneuver-diverse generators on this data: the experts' 4 s futures (the ``maneuver`` column
+    of ingested scenes) must turn both ways and change lanes, not mostly wait (it was 57 % stop, 1 % turns)."""
+    from clear_data.tables import Dataset
+    from pipelines.ingest import IngestConfig
+    from pipelines.ingest import run as ingest
+
+    ingest(IngestConfig(default_world / "navsim_logs", default_world / "maps", tmp_path / "ds", progress=False))
+    scenes = Dataset(tmp_path / "ds").read("scenes", columns=["log_name", "maneuver", "ego_velocity"])
+    names = np.array(scenes["maneuver"].to_pylist())
+    share = {name: float(np.mean(names == name)) for name in MANEUVER_NAMES}
+    assert len(names) == 8 * (40 - 13)
+    assert share["stop"] <= 0.30 and share["creep"] <= 0.05, share
+    assert share["left_turn"] >= 0.08 and share["right_turn"] >= 0.08, share
+    assert share["lane_change_left"] + share["lane_change_right"] >= 0.04, share
+    speed = np.hypot(*np.array(scenes["ego_velocity"].to_pylist())[:, :2].T)
+    assert speed.mean() > 5.0  # m/s (it was 4.6, and 0.9 in the stop scenes)
+    logs = np.array(scenes["log_name"].to_pylist())
+    per_log = np.array([speed[logs == log].mean() for log in np.unique(logs)])
+    assert (per_log < 0.5).sum() == 1 and (per_log > 3.0).sum() == 7, per_log  # one log waits at a red light
+
+
+def test_signals_never_give_crossing_movements_green_together():
+    """Per-log signal plans only move a junction's offset: conflicting connectors are never enterable at once."""
+    for k, loc in enumerate(LOCATIONS):
+        net = build_lanenet(build_map(loc, k, np.random.default_rng([SEED, 0, k]), SynthParams()))
+        conn = np.flatnonzero(net.is_conn)
+        shifted = dataclasses.replace(net, sig_offset=net.sig_offset + 17.3 * net.intersection)
+        pairs = np.argwhere(np.triu(net.conflict))
+        assert len(pairs) > 0
+        for lanenet in (net, shifted):
+            for t in np.arange(0.0, float(net.sig_cycle[conn].max()), 0.25):
+                may, _, _ = lanenet.lights(t)
+                assert not (may[pairs[:, 0]] & may[pairs[:, 1]]).any(), (loc.name, t)
+
+
+def test_ego_signal_plan_times_the_ego_into_green():
+    """Fitted to the ego's arrivals, each junction on its route is green when it gets there (red only where asked)."""
+    params = SynthParams(ego_red_p=0.0)
+    loc = LOCATIONS[0]
+    net = build_lanenet(build_map(loc, 0, np.random.default_rng([SEED, 0, 0]), params))
+    timed = 0
+    for index in range(6):
+        rng = np.random.default_rng([SEED, 1, index])
+        fleet, _, _ = spawn_fleet(net, rng, params, 25.6)
+        trace = free_flow(net, fleet.take([0]), -params.warmup_s, 256, params.dt)
+        arrivals = ego_arrivals(net, fleet, trace, -params.warmup_s, params.dt)
+        plan = ego_signal_plan(net, arrivals, rng, params, 19.5)
+        for a in arrivals:
+            may, amber, _ = plan.lights(a.t)
+            assert may[a.piece] and not amber[a.piece]
+            timed += 1
+        assert (plan.sig_offset[~np.isin(net.intersection, [a.junction for a in arrivals])]
+                == net.sig_offset[~np.isin(net.intersection, [a.junction for a in arrivals])]).all()
+    assert timed >= 4
+    # a waiting log: the ego starts at a stop line whose light stays red through the log, then turns green
+    rng = np.random.default_rng([SEED, 1, 99])
+    fleet, _, _ = spawn_fleet(net, rng, params, 25.6, waits=True)
+    assert fleet.init_v[0] == 0.0
+    trace = free_flow(net, fleet.take([0]), -params.warmup_s, 256, params.dt)
+    first = ego_arrivals(net, fleet, trace, -params.warmup_s, params.dt)[0]
+    plan = ego_signal_plan(net, [first], rng, params, 19.5, hold=True)
+    enterable = np.array([plan.lights(t)[0][first.piece] for t in np.arange(-6.0, 30.0, 0.1)])
+    assert not enterable[:256].any() and enterable[256:].any()

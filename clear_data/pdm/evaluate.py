@@ -14,7 +14,7 @@ import numpy as np
 
 from clear_data.pdm.config import NAVSIM_V1, PdmConfig
 from clear_data.pdm.drivable import DrivableIndex, index_drivable_map
-from clear_data.pdm.boxes import ego_center_pose
+from clear_data.geometry import ego_center_pose
 from clear_data.pdm.metric_cache import MetricCache
 from clear_data.pdm.path import PDMPath
 from clear_data.pdm.scorer import ScoringContext, aggregate_pdms, ep_paired, proposal_metrics

@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from clear_data.errors import ShapeError
-from clear_data.pdm.boxes import ego_center_pose
+from clear_data.geometry import ego_center_pose
 from clear_data.pdm.config import NAVSIM_V2, PdmConfig
 from clear_data.pdm.drivable import DrivableIndex, index_drivable_map
 from clear_data.pdm.epdms import (FILTERED_METRICS, apply_human_filter, ep_v2, epdms, human_zero_metrics,

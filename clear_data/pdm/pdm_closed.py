@@ -20,7 +20,7 @@ from clear_data.pdm.closed_observation import ClosedObservation, closed_observat
 from clear_data.pdm.closed_scoring import ProposalScorer, scorer_for
 from clear_data.pdm.config import PDM_CLOSED_SAMPLING, PdmConfig
 from clear_data.pdm.drivable import DrivableIndex, index_drivable_map
-from clear_data.pdm.boxes import ego_center_pose
+from clear_data.geometry import ego_center_pose
 from clear_data.pdm.inputs import SceneInputs
 from clear_data.pdm.path import PDMPath
 from clear_data.pdm.records import DrivableMap, EgoState

@@ -69,7 +69,7 @@ class Observation:
 
     def corners(self) -> np.ndarray:
         """(T, A, 4, 2) box corners FL, RL, RR, FR (NaN where absent)."""
-        return box_corners(self.x, self.y, self.heading, self.length[None, :], self.width[None, :])
+        return box_corners(np.stack([self.x, self.y, self.heading], axis=-1), self.length / 2.0, self.width / 2.0)
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 
-from clear_data.geometry import EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, EGO_WIDTH, box_corners
+from clear_data.geometry import box_corners, ego_corners
 
 
 @dataclass(frozen=True)
@@ -55,10 +55,10 @@ def draw_bev(scene: BevScene, path: Path, extent_m: float = 50.0) -> Path:
     ax.add_collection(PolyCollection(polygons, facecolor="#e6e6e6", edgecolor="#b0b0b0", linewidth=0.4, zorder=0))
     if len(scene.agents):
         a = scene.agents
-        corners = box_corners(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4])  # (A, 4, 2)
+        corners = box_corners(a[:, :3], a[:, 3] / 2.0, a[:, 4] / 2.0)  # (A, 4, 2)
         ax.add_collection(PolyCollection(list(to_ego(corners, scene.ego_pose)), facecolor="#f4a582",
                                          edgecolor="#b2182b", linewidth=0.6, zorder=2))
-    ego = box_corners(np.array([EGO_REAR_AXLE_TO_CENTER]), np.zeros(1), np.zeros(1), np.array([EGO_LENGTH]), np.array([EGO_WIDTH]))
+    ego = ego_corners(np.zeros((1, 3)))
     ax.add_collection(PolyCollection(list(ego), facecolor="#4393c3", edgecolor="#2166ac", zorder=3))
     norm = colors.Normalize(0.0, 1.0)
     origin = np.zeros((len(scene.candidates), 1, 2))

@@ -22,6 +22,7 @@ from clear_data.synth.records import (Boundary, Connector, Crossing, Crosswalk, 
 from clear_data.synth.roads import chain_extents
 
 BOUNDARY_CONNECTOR = 1  # boundary_type_fid of connector boundaries (as the conformance maps)
+TURN_DESIGN_LAT_ACC = 2.5  # m/s²: turning connectors are posted at sqrt(this / sharpest curvature)
 
 
 def _blocks_at(arm: Arm) -> tuple[int, int]:
@@ -98,8 +99,8 @@ def build_junction(net: Network, j: int, blocks: list[Roadblock], rng, params: S
         ref_in = blocks[b_in].ref
         for lane in blocks[b_in].lanes:
             s = np.array([ref_in.length - 1.5, ref_in.length + 0.4])
-            ring = np.concatenate([ref_in.offset(np.full(2, lane.offset + lane.width / 2), s),
-                                   ref_in.offset(np.full(2, lane.offset - lane.width / 2), s[::-1])])
+            ring = np.concatenate([ref_in.offset(np.full(2, lane.edges[0]), s),
+                                   ref_in.offset(np.full(2, lane.edges[1]), s[::-1])])
             stop_fid[(b_in, lane.index)] = fid()
             stops.append(StopPolygon(stop_fid[(b_in, lane.index)], lane.fid, shapely.Polygon(ring)))
         chain = net.chains[arm.chain]
@@ -160,7 +161,10 @@ def build_junction(net: Network, j: int, blocks: list[Roadblock], rng, params: S
             boundaries.append(Boundary(right_fid, BOUNDARY_CONNECTOR, ref.offset(-width / 2)))
             poly = shapely.Polygon(offset_polygon(ref, width / 2, -width / 2))
             polys.append(poly)
-            limit = np.nan if rng.random() < params.missing_speed_limit_p else min(lane_in.speed_limit, lane_out.speed_limit)
+            limit = min(lane_in.speed_limit, lane_out.speed_limit)
+            if turn != TURN_STRAIGHT:  # posted turn speed: its sharpest point at a design lateral acceleration
+                limit = min(limit, float(np.sqrt(TURN_DESIGN_LAT_ACC / max(np.abs(ref.curvature).max(), 1e-6))))
+            limit = np.nan if rng.random() < params.missing_speed_limit_p else limit
             connectors.append(Connector(
                 fid=conn_fid, roadblock_connector=rbc_fid, junction=j, intersection=isect_fid,
                 from_block=b_in, to_block=b_out, from_index=li, to_index=lo_, turn=turn, far_turn=kind == "far",

@@ -15,6 +15,8 @@ import shapely
 from clear_data.synth.records import SynthMap
 
 WALK_CLEARANCE = 3.0  # s before the end of green after which no pedestrian starts to cross
+WALK_MAX = 8.0  # s of WALK at the start of the phase; then flashing DON'T WALK (no one starts to cross)
+SWEPT_HALF_WIDTH = 1.5  # m either side of a connector's reference line that its vehicles cover (widest 2.6 m + margin)
 
 
 @dataclass(frozen=True)
@@ -55,6 +57,7 @@ class LaneNet:
     walk_offset: np.ndarray
     walk_start: np.ndarray
     walk_end: np.ndarray
+    walk_junction: np.ndarray  # (W,) junction whose signal times the crosswalk
     block_out: tuple[np.ndarray, ...]  # per roadblock, connector pieces leaving it
     block_end: np.ndarray  # (B,) junction a roadblock leads into
     block_id: np.ndarray  # (P,) nuPlan id for the route: lane-group fid or lane-group-connector fid
@@ -113,7 +116,9 @@ def build_lanenet(m: SynthMap) -> LaneNet:
         for c in conns])
 
     conflict = np.zeros((nb + nc, nb + nc), dtype=bool)
-    polys = np.array([c.polygon for c in conns], dtype=object)
+    # what vehicles sweep (not the lane polygons: neighbouring lanes' polygons touch, their traffic does not)
+    lines = np.array([shapely.LineString(c.ref.xy) for c in conns], dtype=object)
+    polys = shapely.buffer(lines, SWEPT_HALF_WIDTH, cap_style="flat")
     tree = shapely.STRtree(polys)
     a, b = tree.query(polys, predicate="intersects")
     for i, j in zip(a.tolist(), b.tolist()):
@@ -165,7 +170,8 @@ def build_lanenet(m: SynthMap) -> LaneNet:
         walk_cycle=np.array([s.cycle for s, _ in walk_sig]),
         walk_offset=np.array([s.offset for s, _ in walk_sig]),
         walk_start=np.array([s.start[p] for s, p in walk_sig]),
-        walk_end=np.array([s.green_end[p] - WALK_CLEARANCE for s, p in walk_sig]),
+        walk_end=np.array([min(s.green_end[p] - WALK_CLEARANCE, s.start[p] + WALK_MAX) for s, p in walk_sig]),
+        walk_junction=np.array([w.junction for w in m.crosswalks], dtype=np.int64),
         block_out=tuple(np.array(v, dtype=np.int64) for v in block_out),
         block_end=np.array([b.end_junction for b in blocks], dtype=np.int64),
         block_id=np.array([b.fid for b in blocks] + [c.roadblock_connector for c in conns], dtype=np.int64),

@@ -54,8 +54,8 @@ class SynthParams:
     speed_limits_sg: tuple[float, ...] = (13.89, 16.67)  # 50, 60 km/h
     missing_speed_limit_p: float = 0.1  # connectors with a NULL speed limit
     # signals (seconds)
-    green_straight: tuple[float, float] = (9.0, 14.0)
-    green_far_turn: tuple[float, float] = (4.0, 6.0)
+    green_straight: tuple[float, float] = (14.0, 24.0)
+    green_far_turn: tuple[float, float] = (7.0, 11.0)
     amber: float = 4.0
     all_red: float = 1.5
     # simulation
@@ -71,3 +71,24 @@ class SynthParams:
     lead_p: float = 0.6  # a vehicle placed ahead of the ego in its lane
     spawn_radius: float = 70.0  # m around the ego corridor
     corridor_speed: float = 14.0  # m/s: the corridor is the route the ego can cover in the log
+    # the ego's drive: what a log shows (turns, lane changes, few long waits)
+    ego_speed_factor: tuple[float, float] = (0.95, 1.05)  # wanted fraction of the speed limit
+    ego_lat_acc: float = 1.5  # m/s² allowed in bends and turns
+    ego_moves: tuple[float, float, float] = (0.1, 0.45, 0.45)  # P(straight, near turn, far turn) at a junction
+    ego_arrival: tuple[float, float] = (0.5, 10.0)  # s into the log the ego is placed to reach its first junction
+    ego_lc_start: tuple[float, float] = (80.0, 120.0)  # m before a junction the ego moves to the lane its turn needs
+    ego_lc_story_p: float = 0.35  # multi-lane road, first turn from another lane: start next to it, change in the log
+    ego_lc_time: tuple[float, float] = (0.5, 3.0)  # s into the log that lane change is placed to start …
+    ego_lc_story_start: tuple[float, float] = (60.0, 85.0)  # … this many m before the junction (the turn follows)
+    ego_overtake_p: float = 0.25  # other multi-lane starts: a slow vehicle ahead that the ego passes
+    ego_overtake_gap: tuple[float, float] = (70.0, 95.0)  # m ahead of the ego it starts
+    slow_lead_factor: tuple[float, float] = (0.35, 0.5)  # of the speed limit
+    ego_wait_every: int = 8  # one log in this many shows the ego waiting at a red light throughout (0: none)
+    ego_wait_red: float = 32.0  # s, the least red of the movement it waits for (longer than a log + warm-up)
+    ego_wait_green: tuple[float, float] = (1.0, 4.0)  # s after the log's last frame its light turns green
+    ego_red_p: float = 0.2  # a junction of the ego's route meets it on red (else on green)
+    ego_red_window: tuple[float, float] = (2.0, 4.0)  # s after the log start / before its end such a stop may fall
+    ego_red_wait: tuple[float, float] = (2.0, 7.0)  # s of red left when the ego would reach the stop line
+    ego_green_entry: tuple[float, float] = (4.0, 0.45)  # ego timed to arrive this many s / at most this fraction
+    # of the green after it starts: the queue ahead has gone, and a few seconds of delay behind slower traffic still
+    # find green

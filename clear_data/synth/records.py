@@ -37,8 +37,9 @@ class Lane:
     fid: int
     roadblock: int  # fid of the parent lane group
     index: int  # from the left in driving direction
-    offset: float  # lateral offset of the centre on the roadblock reference line
+    offset: float  # lateral offset of the driving line (baseline) on the roadblock reference line
     width: float
+    edges: tuple[float, float]  # lateral offsets of its left and right boundaries (the kerb lane's shoulder included)
     speed_limit: float
     left_boundary: int
     right_boundary: int

@@ -51,11 +51,17 @@ def _roadblock(chain: Chain, forward: bool, left_hand: bool, fid: FidCounter,
         bfids.append(fid())
         kind = BOUNDARY_EDGE if k in (0, n) else BOUNDARY_DIVIDER
         boundaries.append(Boundary(bfids[-1], kind, ref.offset(float(e))))
+    # driving line: the middle of a lane, but a lane-width from the inner boundary in the kerb lane: its shoulder
+    # stays as margin to the kerb (a tracker replaying a logged path through a bend swings out by up to ~1 m)
+    centre = (edges[:-1] + edges[1:]) / 2
+    kerb = 0 if left_hand else n - 1
+    centre[kerb] = edges[1] + w / 2 if left_hand else edges[n - 1] - w / 2
     lanes = []
     for k in range(n):
         lane_fid = fid()
         lanes.append(Lane(
-            fid=lane_fid, roadblock=block_fid, index=k, offset=float(edges[k] + edges[k + 1]) / 2, width=float(widths[k]),
+            fid=lane_fid, roadblock=block_fid, index=k, offset=float(centre[k]), width=float(widths[k]),
+            edges=(float(edges[k]), float(edges[k + 1])),
             speed_limit=chain.speed_limit, left_boundary=bfids[k], right_boundary=bfids[k + 1],
             baseline_fid=fid(), polygon=_polygon(offset_polygon(ref, edges[k], edges[k + 1]), "lane"),
         ))

@@ -6,11 +6,12 @@ leader is any vehicle ahead on the same roadblock that overlaps laterally, or on
 leaving / entering the same lane. Vehicles stop for red, for amber when they can stop, before a
 connector whose conflicting connectors are occupied, and before a crosswalk with pedestrians.
 The ego is vehicle 0 with gentler, jerk-limited settings so its log scores as a careful driver.
+:func:`free_flow` drives every vehicle alone: the arrival times per-log signal plans are fitted to.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -43,6 +44,7 @@ class Fleet:
     gap0: np.ndarray  # (N,) m
     lat_acc: np.ndarray  # (N,) m/s² allowed in bends
     overtakes: np.ndarray  # (N,) bool, may change lanes to pass slow vehicles
+    lc_start: np.ndarray  # (N,) m before a road's end from which a lane change its route needs starts (inf: at once)
     route: np.ndarray  # (N, R) piece ids, -1 padded
     route_len: np.ndarray  # (N,)
     exit_lane: np.ndarray  # (N, R) lane index needed at the end of a road piece (-1: any)
@@ -54,6 +56,10 @@ class Fleet:
     @property
     def n(self) -> int:
         return len(self.kind)
+
+    def take(self, rows) -> Fleet:
+        """The vehicles ``rows`` alone (every per-vehicle array indexed)."""
+        return Fleet(**{f.name: getattr(self, f.name)[rows] for f in fields(self)})
 
 
 @dataclass(frozen=True)
@@ -220,9 +226,10 @@ def _start_lane_changes(net: LaneNet, fleet: Fleet, st: _State, want, pieces, cu
         target = _target_lane(net, fleet, i, pieces[i, 0], cur_lane[i], need[i], pending[i], remaining[i])
         if target < 0:
             continue
-        # the ego changes lanes gently (≤ ~9° off the lane): a tracker replaying its poses must not overshoot
+        # the ego changes lanes in about 4 s (≤ ~11° off the lane, ≤ ~1.4 m/s² sideways): brisk enough to show as
+        # a lane change within a 4 s future, gentle enough for a tracker replaying its poses not to overshoot
         v = st.v[i]
-        length = float(max(45.0, 6.0 * v) if fleet.kind[i] == EGO else np.clip(4.0 * v, 25.0, 50.0))
+        length = float(max(35.0, 4.0 * v) if fleet.kind[i] == EGO else np.clip(4.0 * v, 25.0, 50.0))
         if remaining[i] - fleet.front[i] < length + 5.0:
             if not pending[i]:
                 continue
@@ -266,10 +273,12 @@ def simulate(net: LaneNet, fleet: Fleet, t0: float, steps: int, dt: float, crowd
         blk = np.minimum(np.maximum(pieces[:, 0], 0), net.n_blocks - 1)
         cur_lane = np.argmin(np.abs(net.lane_offsets_padded[blk] - st.d[:, None]), axis=1)
         need = fleet.exit_lane[rows, np.minimum(st.k, fleet.route.shape[1] - 1)]
-        pending = on_road & (need >= 0) & (cur_lane != need) & ~st.lc & moving
         remaining = lengths[:, 0] - st.s
-        wait_at = np.where(fleet.kind == EGO, 60.0, 25.0)  # m before the road end to wait for a lane-change gap
-        stop_gap = np.where(pending, np.minimum(stop_gap, remaining - fleet.front - wait_at), stop_gap)
+        pending = on_road & (need >= 0) & (cur_lane != need) & ~st.lc & moving & (remaining <= fleet.lc_start)
+        wait_at = np.where(fleet.kind == EGO, 40.0, 25.0)  # m before the road end to wait for a lane-change gap
+        to_wait = remaining - fleet.front - wait_at
+        waits = pending & (to_wait <= v**2 / (2 * fleet.b_comf) + v)  # keeps looking for a gap until it must brake
+        stop_gap = np.where(waits, np.minimum(stop_gap, to_wait), stop_gap)
 
         # longitudinal control; stop points need no time headway: IDM's braking term alone stops at about b_comf
         acc = np.minimum(_idm(v, v0, gap, v_lead, fleet, fleet.gap0, fleet.headway),
@@ -344,5 +353,41 @@ def _gap_ok(net: LaneNet, fleet: Fleet, i: int, pieces, s, d, v, alive, o_t: flo
     gap_b = s[i] - pos - fleet.rear[i] - fleet.front
     need_a = scale * np.maximum(4.0, 0.6 * v[i] + 1.5 * (v[i] - v))
     need_a = np.where(v < 2.0, np.maximum(need_a, 0.8 * length), need_a)
-    need_b = scale * np.maximum(5.0, 1.0 * v + 2.0 * (v - v[i]))
+    # a slow ego waiting to merge takes a gap in front of slow traffic (which then gives way), as drivers do
+    closing = 0.5 if fleet.kind[i] == EGO and v[i] < 3.0 else 2.0
+    need_b = scale * np.maximum(5.0, 1.0 * v + closing * (v - v[i]))
     return bool(np.all(gap_a[ahead] >= need_a[ahead]) and np.all(gap_b[behind] >= need_b[behind]))
+
+
+def free_flow(net: LaneNet, fleet: Fleet, t0: float, steps: int, dt: float) -> Trace:
+    """Each vehicle alone on the net with every light green: the fastest it can follow its route under its
+    speed and bend caps (no leaders, no lane changes). Signal plans are fitted to these arrival times."""
+    n = fleet.n
+    k = np.zeros(n, dtype=np.int64)
+    s, v, d = (np.array(x, dtype=np.float64) for x in (fleet.init_s, fleet.init_v, fleet.init_d))
+    a = np.zeros(n)
+    alive = np.ones(n, dtype=bool)
+    rec = {name: np.zeros((steps, n)) for name in ("s", "v", "a")}
+    rec_k, rec_piece = np.zeros((steps, n), dtype=np.int64), np.zeros((steps, n), dtype=np.int64)
+    rec_alive = np.zeros((steps, n), dtype=bool)
+    moving = fleet.kind != OBSTACLE
+    no_gap = np.full(n, np.inf)
+    for step in range(steps):
+        pieces, off, _, lengths = _ahead(net, fleet, k, s, d)
+        rec_k[step], rec_piece[step], rec_alive[step] = k, pieces[:, 0], alive
+        rec["s"][step], rec["v"][step], rec["a"][step] = s, v, a
+        v0 = _free_speed(net, fleet, pieces, off, lengths)
+        acc = _idm(v, v0, no_gap, 0.0, fleet, fleet.gap0, fleet.headway)
+        jerk = np.where(acc < -1.5 * fleet.b_comf, 3 * fleet.jerk, fleet.jerk) * dt
+        acc = np.minimum(np.maximum(np.minimum(np.maximum(acc, a - jerk), a + jerk), -fleet.b_max), fleet.a_max)
+        acc = np.where(moving & alive, acc, 0.0)
+        v_new = np.maximum(v + acc * dt, 0.0)
+        s_new = s + (v + v_new) / 2 * dt
+        a, v = (v_new - v) / dt, v_new
+        over = alive & moving & (s_new >= lengths[:, 0]) & (pieces[:, 0] >= 0)
+        s = np.where(over, s_new - lengths[:, 0], s_new)
+        k = np.where(over, k + 1, k)
+        alive &= k < fleet.route_len
+        d = np.where(over, fleet.entry_offset[np.arange(n), np.minimum(k, fleet.route.shape[1] - 1)], d)
+    zero = np.zeros((steps, n))
+    return Trace(rec_k, rec_piece, rec["s"], zero, zero, rec["v"], rec["a"], rec_alive)

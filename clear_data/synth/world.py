@@ -7,7 +7,8 @@ Conventions written into the logs:
 * ``driving_command`` one-hot ``[left, straight, right, unknown]``: the turn of the lane
   connector the ego is on, or of the next one when its start is within 40 m; straight otherwise.
 * ``traffic_lights``: every lane connector of the intersections within 150 m, ``(fid, is_red)``;
-  amber is reported as not red (NAVSIM has no yellow).
+  amber is reported as not red (NAVSIM has no yellow). Each log runs its own junction offsets
+  (:mod:`clear_data.synth.timing`), as another time of day would.
 * annotated objects: everything within 80 m of the ego, boxes and velocities in the ego frame.
 """
 
@@ -21,18 +22,21 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from clear_data.geometry import wrap
-from clear_data.synth.actors import corridor, spawn_fleet
+from clear_data.synth.actors import spawn_fleet
 from clear_data.synth.bystanders import spawn_crowd, spawn_statics
 from clear_data.synth.curves import unit
 from clear_data.synth.lanenet import LaneNet
 from clear_data.synth.log_writer import LogContent
 from clear_data.synth.params import TURN_LEFT, TURN_RIGHT, SynthParams
 from clear_data.synth.records import SynthMap
+from clear_data.synth.routes import corridor
+from clear_data.synth.timing import plan_log_signals
 from clear_data.synth.traffic import EGO, OBSTACLE, Trace, simulate
 
 COMMAND_LOOKAHEAD = 40.0  # m
 LIGHTS_RADIUS = 150.0  # m
 FRAME_US = 500_000
+WAIT_INDEX = 2  # logs i ≡ 2 (mod ego_wait_every) wait at a red light (2: the 3-log test worlds hold one too)
 
 
 def token(*parts) -> str:
@@ -122,10 +126,13 @@ def simulate_log(m: SynthMap, net: LaneNet, lines: list[np.ndarray], seed: int, 
     warm = int(round(params.warmup_s / params.dt))
     steps = warm + (frames - 1) * params.frame_steps + 1
     duration = steps * params.dt
-    fleet, route, names = spawn_fleet(net, rng, params, duration)
+    waits = params.ego_wait_every > 0 and index % params.ego_wait_every == WAIT_INDEX
+    fleet, route, names = spawn_fleet(net, rng, params, duration, waits)
     tree = cKDTree(corridor(net, route, float(fleet.init_s[0]), params.corridor_speed * duration))
     crowd, ped_size = spawn_crowd(m, lines, rng, params, tree, steps)
     statics = spawn_statics(m, lines, rng, params, tree)
+    net = plan_log_signals(net, fleet, -params.warmup_s, steps, params.dt, rng, params,
+                           (frames - 1) * params.frame_steps * params.dt, waits)
     trace = simulate(net, fleet, -params.warmup_s, steps, params.dt, crowd)
     xy, heading = vehicle_poses(net, trace)
 

@@ -17,23 +17,11 @@ import cProfile
 import os
 import pstats
 import tempfile
-import time
 from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: the timings are per core
+from pipelines.benchmarks._common import SET_A, cpu_ms, ingest_set_a  # before numpy: per-core timings
 
 import numpy as np  # noqa: E402
-
-SET_A = Path(__file__).resolve().parents[2].parent / "shared" / "conformance" / "set_a"
-
-
-def _cpu_ms(fn, repeats: int):
-    times, out = [], None
-    for _ in range(repeats):
-        t = time.process_time()
-        out = fn()
-        times.append(1e3 * (time.process_time() - t))
-    return min(times), float(np.median(times)), out
 
 
 def build(scene_token: str, n: int, work: Path):
@@ -44,17 +32,14 @@ def build(scene_token: str, n: int, work: Path):
     from clear_data.pdm.inputs import log_scene_inputs
     from clear_data.pdm.metric_cache import build_metric_cache
     from clear_data.pdm.metric_cache_v2 import build_metric_cache_v2
-    from clear_data.tables import Dataset
-    from pipelines.ingest import IngestConfig, run
 
-    run(IngestConfig(SET_A / "navsim_logs", SET_A / "maps", work, progress=False))
-    dataset = Dataset(work)
+    dataset = ingest_set_a(work)
     scenes = pq.read_table(SET_A / "pdm_closed_v2.parquet", columns=["scene_token", "log_name"]).to_pylist()
     log_name = {r["scene_token"]: r["log_name"] for r in scenes}[scene_token]
     scene = log_scene_inputs(dataset, "synthetic", log_name, {scene_token})[0]
     map_api = load_map_api(dataset, scene.map_location)
-    t1, _, (cache_v1, index_v1) = _cpu_ms(lambda: build_metric_cache(scene, map_api, NAVSIM_V1), 1)
-    t2, _, (cache_v2, index_v2) = _cpu_ms(lambda: build_metric_cache_v2(scene, map_api, NAVSIM_V2), 1)
+    t1, _, (cache_v1, index_v1) = cpu_ms(lambda: build_metric_cache(scene, map_api, NAVSIM_V1), 1)
+    t2, _, (cache_v2, index_v2) = cpu_ms(lambda: build_metric_cache_v2(scene, map_api, NAVSIM_V2), 1)
     candidates = pq.read_table(SET_A / "candidates.parquet").to_pydict()
     poses = np.stack([np.asarray(p) for p, t in zip(candidates["poses"], candidates["scene_token"]) if t == scene_token])
     pool = np.concatenate([poses] * (n // len(poses) + 1))[:n].copy()  # (n, 8, 3)
@@ -87,10 +72,10 @@ def main(argv: list[str] | None = None) -> int:
     v2 = lambda: score_candidates_v2(cache_v2, pool, context=context_v2)  # noqa: E731
     v1()
     scores = v2()  # warm caches (savgol operators, imports)
-    rows = [(_cpu_ms(v1, 1)[0], _cpu_ms(v2, 1)[0]) for _ in range(args.repeats)]  # interleaved: same machine load
+    rows = [(cpu_ms(v1, 1)[0], cpu_ms(v2, 1)[0]) for _ in range(args.repeats)]  # interleaved: same machine load
     t1, t2 = min(r[0] for r in rows), min(r[1] for r in rows)
     previous = PreviousFrame(scores.states[::-1].copy(), scores.time_us - 500_000)
-    t_ec, _, _ = _cpu_ms(lambda: with_extended_comfort(scores, previous), args.repeats)
+    t_ec, _, _ = cpu_ms(lambda: with_extended_comfort(scores, previous), args.repeats)
     n = len(pool)
     print(f"v1 score_candidates    {t1:8.1f} ms  = {1e3 * t1 / n:6.1f} us/candidate")
     print(f"v2 score_candidates_v2 {t2:8.1f} ms  = {1e3 * t2 / n:6.1f} us/candidate  (human filter {'on' if scores.human_filter_applied else 'off'})")

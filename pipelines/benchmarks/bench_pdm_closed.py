@@ -17,20 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: the timings are per core
+from pipelines.benchmarks._common import SET_A, cpu_ms, ingest_set_a  # before numpy: per-core timings
 
 import numpy as np  # noqa: E402
-
-SET_A = Path(__file__).resolve().parents[2].parent / "shared" / "conformance" / "set_a"
-
-
-def _cpu_ms(fn, repeats: int) -> tuple[float, object]:
-    best, out = np.inf, None
-    for _ in range(repeats):
-        t = time.process_time()
-        out = fn()
-        best = min(best, 1e3 * (time.process_time() - t))
-    return best, out
 
 
 def _scenes(work: Path):
@@ -38,13 +27,10 @@ def _scenes(work: Path):
 
     from clear_data.maps.api import load_map_api
     from clear_data.pdm.drivable import build_drivable_map, index_drivable_map
-    from clear_data.pdm.boxes import ego_center_pose
+    from clear_data.geometry import ego_center_pose
     from clear_data.pdm.inputs import log_scene_inputs
-    from clear_data.tables import Dataset
-    from pipelines.ingest import IngestConfig, run
 
-    run(IngestConfig(SET_A / "navsim_logs", SET_A / "maps", work, progress=False))
-    dataset = Dataset(work)
+    dataset = ingest_set_a(work)
     logs = sorted(set(pq.read_table(SET_A / "pdm_closed.parquet")["log_name"].to_pylist()))
     out = []
     for scene in [s for log in logs for s in log_scene_inputs(dataset, "synthetic", log)]:
@@ -115,11 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     config = PRESETS[args.version]
     with tempfile.TemporaryDirectory() as work:
         scenes = _scenes(Path(work))
-    t_index = np.mean([_cpu_ms(lambda: index_drivable_map(d, ego_xy(s)), 1)[0] for s, _, d, _ in scenes])
+    t_index = np.mean([cpu_ms(lambda: index_drivable_map(d, ego_xy(s)), 1)[0] for s, _, d, _ in scenes])
     totals, stage_best = [], {}
     for scene, map_api, drivable, index in scenes:
         pdm_closed_trajectory(scene, map_api, drivable, config, drivable_index=index)  # warm
-        best, _ = _cpu_ms(lambda: pdm_closed_trajectory(scene, map_api, drivable, config, drivable_index=index), args.repeats)
+        best, _, _ = cpu_ms(lambda: pdm_closed_trajectory(scene, map_api, drivable, config, drivable_index=index), args.repeats)
         totals.append(best)
         for _ in range(args.repeats):
             for name, ms in _stages(scene, map_api, drivable, index, config).items():
@@ -138,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def ego_xy(scene) -> np.ndarray:
-    from clear_data.pdm.boxes import ego_center_pose
+    from clear_data.geometry import ego_center_pose
 
     return ego_center_pose(scene.ego_state(0).rear_axle)[:2]
 

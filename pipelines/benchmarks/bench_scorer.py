@@ -15,46 +15,31 @@ import cProfile
 import os
 import pstats
 import tempfile
-import time
 from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: the timings are per core
+from pipelines.benchmarks._common import SET_A, cpu_ms, ingest_set_a  # before numpy: per-core timings
 
 import numpy as np  # noqa: E402
-
-SET_A = Path(__file__).resolve().parents[2].parent / "shared" / "conformance" / "set_a"
-
-
-def _cpu_ms(fn, repeats: int):
-    times, out = [], None
-    for _ in range(repeats):
-        t = time.process_time()
-        out = fn()
-        times.append(1e3 * (time.process_time() - t))
-    return min(times), float(np.median(times)), out
 
 
 def build(scene_token: str, n: int, work: Path):
     import pyarrow.parquet as pq
 
-    from clear_data.geometry import ego_center
+    from clear_data.geometry import ego_center_pose
     from clear_data.maps.api import load_map_api
     from clear_data.pdm.drivable import build_drivable_map, index_drivable_map
     from clear_data.pdm.inputs import log_scene_inputs
     from clear_data.pdm.observation import gt_observation
     from clear_data.pdm.path import PDMPath
     from clear_data.pdm.scorer import ScoringContext
-    from clear_data.tables import Dataset
-    from pipelines.ingest import IngestConfig, run
 
-    run(IngestConfig(SET_A / "navsim_logs", SET_A / "maps", work, progress=False))
-    dataset = Dataset(work)
+    dataset = ingest_set_a(work)
     pdm = {r["scene_token"]: r for r in pq.read_table(SET_A / "pdm_closed.parquet").to_pylist()}[scene_token]
     scene = log_scene_inputs(dataset, "synthetic", pdm["log_name"], {scene_token})[0]
-    center = ego_center(scene.ego_state(0).rear_axle)
+    center = ego_center_pose(scene.ego_state(0).rear_axle)[:2]
     map_api = load_map_api(dataset, scene.map_location)
-    t_index, _, index = _cpu_ms(lambda: index_drivable_map(build_drivable_map(map_api, center), center), 3)
-    t_obs, _, obs = _cpu_ms(lambda: gt_observation(scene), 3)
+    t_index, _, index = cpu_ms(lambda: index_drivable_map(build_drivable_map(map_api, center), center), 3)
+    t_obs, _, obs = cpu_ms(lambda: gt_observation(scene), 3)
     context = ScoringContext(obs, index, PDMPath.from_poses(np.asarray(pdm["centerline"])), tuple(pdm["route_lane_ids"]))
     sim = pq.read_table(SET_A / "simulated.parquet").to_pydict()
     states = np.stack([np.asarray(s) for s, t in zip(sim["simulated_states"], sim["scene_token"]) if t == scene_token])
@@ -80,7 +65,7 @@ def stages(context, pool, repeats: int) -> None:
     rows = []
 
     def stage(name, fn):
-        best, median, out = _cpu_ms(fn, repeats)
+        best, median, out = cpu_ms(fn, repeats)
         rows.append((name, best, median))
         return out
 
@@ -115,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as work:
         context, pool = build(args.scene, args.n, Path(work))
     score_proposals(pool, context)  # warm caches (savgol operators, imports)
-    best, median, _ = _cpu_ms(lambda: score_proposals(pool, context), args.repeats)
+    best, median, _ = cpu_ms(lambda: score_proposals(pool, context), args.repeats)
     print(f"score_proposals, {args.n} proposals: {best:.1f} ms CPU min, {median:.1f} ms median "
           f"(load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores)")
     stages(context, pool, args.repeats)

@@ -13,17 +13,14 @@ import cProfile
 import os
 import pstats
 import time
-from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: the timings are per core
+from pipelines.benchmarks._common import SET_A  # before numpy: per-core timings
 
 import numpy as np  # noqa: E402
 
 from clear_data.pdm.records import EgoState  # noqa: E402
 from clear_data.pdm.simulator import simulate  # noqa: E402
 from clear_data.pdm.trajectory import candidate_poses, candidate_states  # noqa: E402
-
-SET_A = Path(__file__).resolve().parents[2].parent / "shared" / "conformance" / "set_a"
 
 
 def set_a_pool(n: int, scene: str) -> tuple[np.ndarray, EgoState]:

@@ -15,7 +15,7 @@ import numpy as np
 
 from clear_data.geometry import EGO_HALF_LENGTH, EGO_HALF_WIDTH
 from clear_data.pdm.config import HEADING, VX, VY, X, Y
-from clear_data.pdm.metrics.footprint import FRONT_LEFT, FRONT_RIGHT, EgoFootprint, translate_lon_lat
+from clear_data.pdm.metrics.footprint import FRONT_LEFT, FRONT_RIGHT, EgoFootprint
 from clear_data.pdm.metrics.overlap import front_edge_intersects, rects_intersect
 from clear_data.pdm.records import Observation
 
@@ -48,10 +48,8 @@ class CollisionResult:
 
 def object_boxes(obs: Observation, ignored_tokens=()) -> ObjectBoxes:
     """Corners and frames of every box; NC and TTC skip "red_light" tokens and ``ignored_tokens``."""
-    centers = np.stack([obs.x, obs.y], axis=-1)  # (T, A, 2)
     hl, hw = obs.length / 2.0, obs.width / 2.0  # (A,)
-    corners = np.stack([translate_lon_lat(centers, obs.heading, lon, lat)
-                        for lon, lat in ((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw))], axis=-2)
+    corners = obs.corners()  # (T, A, 4, 2)
     tokens = obs.tokens.astype(str)
     keep = np.char.find(tokens, RED_LIGHT) < 0
     if len(ignored_tokens):

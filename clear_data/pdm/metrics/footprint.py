@@ -18,14 +18,6 @@ _LON = (EGO_HALF_LENGTH, -EGO_HALF_LENGTH, -EGO_HALF_LENGTH, EGO_HALF_LENGTH)
 _LAT = (EGO_HALF_WIDTH, EGO_HALF_WIDTH, -EGO_HALF_WIDTH, -EGO_HALF_WIDTH)
 
 
-def translate_lon_lat(centers: np.ndarray, headings: np.ndarray, lon: float, lat: float) -> np.ndarray:
-    """``pdm_geometry_utils.translate_lon_and_lat``.  (..., 2), (...) → (..., 2)"""
-    half_pi = np.pi / 2.0
-    shift = np.stack([(lat * np.cos(headings + half_pi)) + (lon * np.cos(headings)),
-                      (lat * np.sin(headings + half_pi)) + (lon * np.sin(headings))], axis=-1)
-    return centers + shift
-
-
 @dataclass(frozen=True)
 class EgoFootprint:
     """The ego box of every proposal and step, in the layouts the metrics need."""
