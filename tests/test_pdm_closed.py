@@ -11,13 +11,13 @@ import pyarrow.parquet as pq
 import pytest
 import shapely
 
+from clear_data.geometry import ego_center_pose
 from clear_data.maps.api import LANE, LANE_CONNECTOR, ROADBLOCK, ROADBLOCK_CONNECTOR, BlockGraph, LaneGraph, MapApi
 from clear_data.pdm import proposals as prop
 from clear_data.pdm.centerline import centerline_lanes, discrete_centerline, starting_lane
 from clear_data.pdm.closed_observation import closed_observation
 from clear_data.pdm.config import NAVSIM_V1, NAVSIM_V2
 from clear_data.pdm.drivable import build_drivable_map
-from clear_data.geometry import ego_center_pose
 from clear_data.pdm.inputs import SceneInputs, log_scene_inputs
 from clear_data.pdm.path import PDMPath
 from clear_data.pdm.pdm_closed import pdm_closed_trajectory
@@ -273,7 +273,7 @@ def test_dead_end_starting_lane_keeps_the_deepest_expanded_lane():
 
 
 def test_batched_path_interpolation_and_lane_distance_equal_the_per_path_calls():
-    from clear_data.pdm.closed_scoring import beyond_line
+    from clear_data.pdm.metrics.lane_keeping import beyond_line
 
     s = np.arange(0.0, 120.0, 1.0)
     xy = np.column_stack([60 * np.sin(s / 60), 60 * (1 - np.cos(s / 60))])  # a 60 m arc

@@ -6,8 +6,6 @@ from dataclasses import dataclass
 
 from clear_data.navsim.log import LogFrames
 
-FRAME_INTERVAL_S = 0.5  # NAVSIM_INTERVAL_LENGTH: frames are assumed 0.5 s apart
-
 
 @dataclass(frozen=True)
 class SceneFilter:

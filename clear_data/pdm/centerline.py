@@ -11,9 +11,8 @@ import numpy as np
 import shapely
 
 from clear_data.errors import MapError
-from clear_data.geometry import wrap
+from clear_data.geometry import ego_center_pose, ego_corners, wrap
 from clear_data.maps.api import MapApi
-from clear_data.geometry import ego_center_pose, ego_corners
 from clear_data.pdm.drivable import intersects as drivable_intersects
 from clear_data.pdm.records import DrivableMap
 from clear_data.pdm.route import RouteDicts, block_id, lane_discrete_path

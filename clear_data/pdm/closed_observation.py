@@ -14,10 +14,9 @@ import numpy as np
 import shapely
 
 from clear_data.errors import SceneError
-from clear_data.geometry import wrap
+from clear_data.geometry import box_corners, ego_center_pose, ego_corners, wrap
 from clear_data.maps.api import MapApi
 from clear_data.pdm.config import PDM_CLOSED_SAMPLING, PROPOSAL_SAMPLING
-from clear_data.geometry import box_corners, ego_center_pose, ego_corners
 from clear_data.pdm.inputs import SceneInputs
 from clear_data.pdm.observation import RED_LIGHT_TOKEN, TYPE_VALUE
 from clear_data.pdm.records import Observation

@@ -3,8 +3,7 @@
 v1.1 ranks by PDMS with EP normalised over the pool (spec pdm-score-v1.md §4.7, §12). v2 ranks
 by the v2 ``PDMScorer``'s ``pdm_score`` with its default config and no human history
 (epdms-v2.md §4, §6): NC·DAC·DDC·TLC · (5·EP + 5·TTC + 2·LK + 2·HC) / 14 with HC = 1, every
-term from ``clear_data.pdm.epdms`` (the one v2 implementation). Other scorers can be added
-via ``register``.
+term from ``clear_data.pdm.epdms`` (the one v2 implementation).
 """
 
 from __future__ import annotations
@@ -16,7 +15,6 @@ import numpy as np
 from clear_data.errors import ConfigError
 from clear_data.pdm import config
 from clear_data.pdm.epdms import ep_v2, proposal_metrics_v2, scorer_pdm_score
-from clear_data.pdm.metrics.lane_keeping import beyond_line  # noqa: F401  (re-exported: tests and callers)
 from clear_data.pdm.scorer import ScoringContext, score_proposals
 
 ProposalScorer = Callable[[np.ndarray, ScoringContext], np.ndarray]  # (P, 41, 11), context → (P,) scores
@@ -36,11 +34,6 @@ def v2_pool_pdm_score(simulated: np.ndarray, context: ScoringContext, scorer: co
 
 
 _SCORERS: dict[str, ProposalScorer] = {"navsim_v1": v1_pool_pdms, "navsim_v2": v2_pool_pdm_score}
-
-
-def register(version: str, scorer: ProposalScorer) -> None:
-    """Make ``scorer`` PDM-Closed's internal scorer for ``PdmConfig.version == version``."""
-    _SCORERS[version] = scorer
 
 
 def scorer_for(pdm_config: config.PdmConfig) -> ProposalScorer:

@@ -12,13 +12,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from clear_data.geometry import ego_center_pose
 from clear_data.pdm.config import NAVSIM_V1, PdmConfig
 from clear_data.pdm.drivable import DrivableIndex, index_drivable_map
-from clear_data.geometry import ego_center_pose
 from clear_data.pdm.metric_cache import MetricCache
 from clear_data.pdm.path import PDMPath
 from clear_data.pdm.scorer import ScoringContext, aggregate_pdms, ep_paired, proposal_metrics
-from clear_data.pdm.simulator import simulate, simulate_batches
+from clear_data.pdm.simulator import simulate_batches
 from clear_data.pdm.trajectory import candidate_poses, sample_poses, sample_times_us
 
 
@@ -56,11 +56,6 @@ def reference_poses(cache: MetricCache, config: PdmConfig = NAVSIM_V1) -> np.nda
     """The PDM-Closed trajectory sampled at the 41 proposal instants.  → (1, 41, 3)"""
     sample_t = sample_times_us(cache.ego.time_us, config.proposal_sampling)
     return sample_poses(cache.pdm_closed_time_us, cache.pdm_closed_poses[None], sample_t)
-
-
-def reference_states(cache: MetricCache, config: PdmConfig = NAVSIM_V1) -> np.ndarray:
-    """The PDM-Closed trajectory sampled at the 41 proposal instants and simulated.  → (1, 41, 11)"""
-    return simulate(reference_poses(cache, config), cache.ego)
 
 
 def score_candidates(cache: MetricCache, poses: np.ndarray, config: PdmConfig = NAVSIM_V1,

@@ -19,8 +19,7 @@ from clear_data.errors import ShapeError
 from clear_data.geometry import ego_center_pose
 from clear_data.pdm.config import NAVSIM_V2, PdmConfig
 from clear_data.pdm.drivable import DrivableIndex, index_drivable_map
-from clear_data.pdm.epdms import (FILTERED_METRICS, apply_human_filter, ep_v2, epdms, human_zero_metrics,
-                                  proposal_metrics_v2)
+from clear_data.pdm.epdms import FILTERED_METRICS, apply_human_filter, ep_v2, epdms, human_zero_metrics, proposal_metrics_v2
 from clear_data.pdm.metric_cache_v2 import ORIGINAL, MetricCacheV2
 from clear_data.pdm.metrics.extended_comfort import extended_comfort
 from clear_data.pdm.metrics.history_comfort import history_states

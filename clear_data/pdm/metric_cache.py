@@ -12,9 +12,9 @@ import numpy as np
 import pyarrow as pa
 import shapely
 
+from clear_data.geometry import ego_center_pose
 from clear_data.maps.api import MapApi
 from clear_data.navsim.records import nested
-from clear_data.geometry import ego_center_pose
 from clear_data.pdm.config import NAVSIM_V1, PdmConfig
 from clear_data.pdm.drivable import DrivableIndex, build_drivable_map, index_drivable_map
 from clear_data.pdm.inputs import SceneInputs

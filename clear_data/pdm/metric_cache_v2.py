@@ -17,9 +17,9 @@ import pyarrow as pa
 import shapely
 
 from clear_data.errors import SceneError, ShapeError
+from clear_data.geometry import box_corners, ego_center_pose, ego_corners
 from clear_data.maps.api import MapApi
 from clear_data.navsim.records import nested
-from clear_data.geometry import box_corners, ego_center_pose, ego_corners
 from clear_data.pdm.config import NAVSIM_V2, STATE_SIZE, PdmConfig
 from clear_data.pdm.drivable import DrivableIndex, build_drivable_map, index_drivable_map
 from clear_data.pdm.inputs import SceneInputs

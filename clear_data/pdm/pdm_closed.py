@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from clear_data.errors import ShapeError
+from clear_data.geometry import ego_center_pose
 from clear_data.maps.api import MapApi
 from clear_data.pdm import proposals as prop
 from clear_data.pdm.centerline import centerline_lanes, discrete_centerline, starting_lane
@@ -20,7 +21,6 @@ from clear_data.pdm.closed_observation import ClosedObservation, closed_observat
 from clear_data.pdm.closed_scoring import ProposalScorer, scorer_for
 from clear_data.pdm.config import PDM_CLOSED_SAMPLING, PdmConfig
 from clear_data.pdm.drivable import DrivableIndex, index_drivable_map
-from clear_data.geometry import ego_center_pose
 from clear_data.pdm.inputs import SceneInputs
 from clear_data.pdm.path import PDMPath
 from clear_data.pdm.records import DrivableMap, EgoState

@@ -20,10 +20,9 @@ import shapely
 from shapely.geometry.base import CAP_STYLE
 
 from clear_data.errors import ShapeError
-from clear_data.geometry import EGO_HALF_WIDTH, EGO_LENGTH, wrap
+from clear_data.geometry import EGO_HALF_WIDTH, EGO_LENGTH, ego_corners, wrap
 from clear_data.pdm.closed_observation import ClosedObservation
 from clear_data.pdm.config import IdmConfig
-from clear_data.geometry import ego_corners
 from clear_data.pdm.path import PDMPath
 
 LEADER_UPDATE_RATE = 2  # steps

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from pipelines.benchmarks._common import SET_A, cpu_ms, ingest_set_a  # before numpy: per-core timings
+# isort: split
 
 import numpy as np  # noqa: E402
 
@@ -25,9 +26,9 @@ import numpy as np  # noqa: E402
 def _scenes(work: Path):
     import pyarrow.parquet as pq
 
+    from clear_data.geometry import ego_center_pose
     from clear_data.maps.api import load_map_api
     from clear_data.pdm.drivable import build_drivable_map, index_drivable_map
-    from clear_data.geometry import ego_center_pose
     from clear_data.pdm.inputs import log_scene_inputs
 
     dataset = ingest_set_a(work)

@@ -18,6 +18,7 @@ import tempfile
 from pathlib import Path
 
 from pipelines.benchmarks._common import SET_A, cpu_ms, ingest_set_a  # before numpy: per-core timings
+# isort: split
 
 import numpy as np  # noqa: E402
 
