@@ -144,7 +144,7 @@ def _output_table(candidates: Candidates, results, errors: dict[str, str], metri
     data = {"scene_token": pa.array(candidates.scene_token[order].tolist(), pa.string()),
             "candidate_id": pa.array(candidates.candidate_id[order], pa.int64())}
     for k in metric.scores:
-        data[k] = pa.array(floats[k][order], pa.float64(), mask=~valid[order] | (np.isnan(floats[k][order]) if k == "ec" else False))
+        data[k] = pa.array(floats[k][order], pa.float64(), mask=~valid[order])  # ec: NaN when absent (NAVSIM)
     for k in metric.steps:
         data[k] = pa.array(steps[k][order], pa.int64(), mask=steps[k][order] < 0)
         if k == "collision_step":

@@ -46,6 +46,24 @@ def test_scores_and_output_contract(world, world_dataset, scenes, tmp_path, caps
     assert pq.read_table(out2).column("pdms").to_pylist() == first
 
 
+def test_epdms_output_contract(world_dataset, scenes, tmp_path):
+    """v2 columns; ``ec`` is NaN (not null) without pairs and a number with ``--ec-pairs same-id``."""
+    tokens = [s["scene_token"] for s in scenes]
+    src = _write(tmp_path / "c.parquet", tokens, [0] * len(tokens), [s["future_poses"] for s in scenes])
+    base = ["score", "--metric", "epdms", "--dataset", str(world_dataset.root), "--candidates", str(src)]
+    assert cli(base + ["--out", str(tmp_path / "alone.parquet")]) == 0
+    alone = pq.read_table(tmp_path / "alone.parquet")
+    assert alone.schema.names == load_schema("scores_epdms").names
+    assert alone["ec"].null_count == 0 and np.isnan(alone["ec"].to_numpy()).all()
+    t = alone.to_pydict()
+    multiplicative = np.prod([t[k] for k in ("nc", "dac", "ddc", "tlc")], axis=0)
+    weighted = (5 * np.asarray(t["ep"]) + 5 * np.asarray(t["ttc"]) + 2 * np.asarray(t["lk"]) + 2 * np.asarray(t["hc"])) / 14
+    np.testing.assert_allclose(t["epdms"], multiplicative * weighted)
+    assert cli(base + ["--ec-pairs", "same-id", "--out", str(tmp_path / "paired.parquet")]) == 0
+    ec = pq.read_table(tmp_path / "paired.parquet")["ec"].to_numpy()
+    assert np.isfinite(ec).sum() == len(tokens) - 1  # consecutive scenes of one log: all but the first are paired
+
+
 @pytest.mark.parametrize("case, message", [
     ("nan", "pose 2 is"),
     ("count", "poses must be 8 x [x, y, heading] (got 7 poses)"),
