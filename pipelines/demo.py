@@ -74,7 +74,7 @@ def run(config: DemoConfig) -> int:
     frame = pl.from_arrow(scores).with_columns(
         pl.when(pl.col("candidate_id") == 0).then(pl.lit("expert")).otherwise(pl.lit("constant_velocity")).alias("agent"))
     print("\nPDMS (NAVSIM v1.1) of the expert and a constant-velocity agent, mean over scenes:")
-    print(frame.group_by("agent").agg(pl.len().alias("scenes"), *[pl.col(c).mean().round(3) for c in score.SCORE_COLUMNS[:7]])
+    print(frame.group_by("agent").agg(pl.len().alias("scenes"), *[pl.col(c).mean().round(3) for c in score.METRICS["pdms"].scores[:7]])
           .sort("agent", descending=True))
 
     print(vocabulary.run(vocabulary.VocabularyConfig(dataset_dir, size=config.vocabulary_size)).render())
