@@ -16,7 +16,6 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from clear_data.errors import ShapeError
 from clear_data.pdm import config
 from clear_data.pdm.drivable import any_bit, is_in_layer
 from clear_data.pdm.metrics.collision import no_at_fault_collision, object_boxes, overlapping_pairs
@@ -28,7 +27,7 @@ from clear_data.pdm.metrics.lane_keeping import lane_keeping
 from clear_data.pdm.metrics.progress import ego_progress
 from clear_data.pdm.metrics.traffic_light import traffic_light_compliance
 from clear_data.pdm.metrics.ttc import FUTURE_STEPS, time_to_collision
-from clear_data.pdm.scorer import ScoringContext
+from clear_data.pdm.scorer import ScoringContext, check_states
 
 # PDMResults columns the human penalty filter may reset (all but the aggregates)
 FILTERED_METRICS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc")
@@ -62,17 +61,6 @@ class ProposalMetricsV2:
         return replace(self, **{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
 
-def _check_states(states, sampling: config.Sampling) -> np.ndarray:
-    states = np.asarray(states, dtype=np.float64)
-    expected = (sampling.num_poses + 1, config.STATE_SIZE)
-    if states.ndim != 3 or states.shape[1:] != expected:
-        raise ShapeError(f"EPDMS: states must be (N, {expected[0]}, {expected[1]}), got {states.shape}")
-    if not np.isfinite(states).all():
-        bad = np.unique(np.nonzero(~np.isfinite(states))[0])
-        raise ShapeError(f"EPDMS: non-finite states in proposals {bad[:20].tolist()}")
-    return states
-
-
 def proposal_metrics_v2(states, context: ScoringContext, history: np.ndarray | None = None,
                         scorer: config.ScorerConfig = config.ScorerConfig(),
                         sampling: config.Sampling = config.PROPOSAL_SAMPLING) -> ProposalMetricsV2:
@@ -80,7 +68,7 @@ def proposal_metrics_v2(states, context: ScoringContext, history: np.ndarray | N
 
     ``history``: the resampled logged past (``history_states``) for HC; None gives HC = 1.
     """
-    states = _check_states(states, sampling)
+    states = check_states(states, sampling, "EPDMS")
     obs = context.observation
     ego = ego_footprint(states)
     coords = ego.coords  # (N, T, 5, 2)

@@ -79,21 +79,22 @@ class PdmScores:
             object.__setattr__(self, name, getattr(self.metrics, name))
 
 
-def _check_states(states: np.ndarray, sampling: config.Sampling) -> np.ndarray:
+def check_states(states: np.ndarray, sampling: config.Sampling, caller: str = "score_proposals") -> np.ndarray:
+    """Simulated states as float64 (N, 41, 11), refused with the offending proposals if misshapen or non-finite."""
     states = np.asarray(states, dtype=np.float64)
     expected = (sampling.num_poses + 1, config.STATE_SIZE)
     if states.ndim != 3 or states.shape[1:] != expected:
-        raise ShapeError(f"score_proposals: states must be (N, {expected[0]}, {expected[1]}), got {states.shape}")
+        raise ShapeError(f"{caller}: states must be (N, {expected[0]}, {expected[1]}), got {states.shape}")
     if not np.isfinite(states).all():
         bad = np.unique(np.nonzero(~np.isfinite(states))[0])
-        raise ShapeError(f"score_proposals: non-finite states in proposals {bad[:20].tolist()}")
+        raise ShapeError(f"{caller}: non-finite states in proposals {bad[:20].tolist()}")
     return states
 
 
 def proposal_metrics(states, context: ScoringContext, scorer: config.ScorerConfig = config.ScorerConfig(),
                      sampling: config.Sampling = config.PROPOSAL_SAMPLING) -> ProposalMetrics:
     """Every v1 sub-score of simulated proposals.  states (N, T, 11) → (N,) fields"""
-    states = _check_states(states, sampling)
+    states = check_states(states, sampling)
     obs = context.observation
     N, T = states.shape[:2]
     ego = ego_footprint(states)
