@@ -27,6 +27,7 @@ class DemoConfig:
     workers: int = 2
     vocabulary_size: int = 32  # the demo world has ~100 distinct expert futures
     max_positives: int = 8
+    pca_variance: float = 0.999  # finer than the stage's 99.5% default: α = 1 candidates land within ~0.1 m of the expert
 
 
 def constant_velocity(speed: np.ndarray) -> np.ndarray:
@@ -79,7 +80,7 @@ def run(config: DemoConfig) -> int:
 
     print(vocabulary.run(vocabulary.VocabularyConfig(dataset_dir, size=config.vocabulary_size)).render())
     print(positives.run(positives.PositivesConfig(dataset_dir, max_positives=config.max_positives, workers=config.workers)).render())
-    print(pca.run(pca.PcaConfig(dataset_dir)).render())
+    print(pca.run(pca.PcaConfig(dataset_dir, variance_target=config.pca_variance)).render())
     summary = pools.run(pools.PoolsConfig.from_toml(dataset_dir, workers=config.workers, figures_dir=out / "figures"))
     print(summary.render())
     for name, sql in {"scenes by maneuver": EXAMPLE_SQL, **pools.EXAMPLE_SQL}.items():
