@@ -136,8 +136,12 @@ def caches_from_table(table: pa.Table) -> list[MetricCache]:
     return out
 
 
-def build_metric_cache(scene: SceneInputs, map_api: MapApi, config: PdmConfig = NAVSIM_V1) -> tuple[MetricCache, DrivableIndex]:
-    """The v1 metric cache of one scene (MetricCacheProcessor), and the drivable index it built on the way."""
+def build_metric_cache(scene: SceneInputs, map_api: MapApi, config: PdmConfig = NAVSIM_V1,
+                       observation: Observation | None = None) -> tuple[MetricCache, DrivableIndex]:
+    """The v1 metric cache of one scene (MetricCacheProcessor), and the drivable index it built on the way.
+
+    ``observation``: what proposals are scored against; default v1's ground-truth boxes over the horizon.
+    """
     ego = scene.ego_state(0)
     center = ego_center_pose(ego.rear_axle)[:2]
     drivable = build_drivable_map(map_api, center, config.idm.map_radius_m)
@@ -154,6 +158,6 @@ def build_metric_cache(scene: SceneInputs, map_api: MapApi, config: PdmConfig = 
         route_lane_ids=tuple(closed.route_lane_ids),
         route_roadblock_ids=tuple(closed.route_roadblock_ids),
         drivable=drivable,
-        observation=gt_observation(scene, horizon_steps=config.observation_horizon_steps),
+        observation=observation if observation is not None else gt_observation(scene, config.observation_horizon_steps),
     )
     return cache, index

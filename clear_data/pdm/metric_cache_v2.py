@@ -17,15 +17,14 @@ import pyarrow as pa
 import shapely
 
 from clear_data.errors import SceneError, ShapeError
-from clear_data.geometry import box_corners, ego_center_pose, ego_corners
+from clear_data.geometry import box_corners, ego_corners
 from clear_data.maps.api import MapApi
 from clear_data.navsim.records import nested
 from clear_data.pdm.config import NAVSIM_V2, STATE_SIZE, PdmConfig
-from clear_data.pdm.drivable import DrivableIndex, build_drivable_map, index_drivable_map
+from clear_data.pdm.drivable import DrivableIndex
 from clear_data.pdm.inputs import SceneInputs
-from clear_data.pdm.metric_cache import MetricCache, caches_from_table, caches_to_table
+from clear_data.pdm.metric_cache import MetricCache, build_metric_cache, caches_from_table, caches_to_table
 from clear_data.pdm.observation import gt_observation, red_lights_from_status
-from clear_data.pdm.pdm_closed import pdm_closed_trajectory
 from clear_data.pdm.records import EgoState, Observation
 from clear_data.pdm.route import load_route
 from clear_data.pdm.trajectory import ego_state_array
@@ -143,22 +142,12 @@ def remove_initial_overlaps(observation: Observation, ego_rear_axle: np.ndarray)
 
 def build_metric_cache_v2(scene: SceneInputs, map_api: MapApi, config: PdmConfig = NAVSIM_V2) -> tuple[MetricCacheV2, DrivableIndex]:
     """The v2 metric cache of one scene (``MetricCacheProcessor.compute_metric_cache``), and its drivable index."""
-    ego = scene.ego_state(0)
-    center = ego_center_pose(ego.rear_axle)[:2]
-    drivable = build_drivable_map(map_api, center, config.idm.map_radius_m)
-    index = index_drivable_map(drivable, center)
-    closed = pdm_closed_trajectory(scene, map_api, drivable, config, drivable_index=index)
     horizon = config.proposal_sampling.num_poses  # 40: maps at 0 … 4 s
     red_lights = route_red_lights(scene, map_api, horizon, config.proposal_sampling.interval_s)
-    observation, removed = remove_initial_overlaps(gt_observation(scene, horizon, red_lights), ego.rear_axle)
+    observation, removed = remove_initial_overlaps(gt_observation(scene, horizon, red_lights), scene.ego_state(0).rear_axle)
+    core, index = build_metric_cache(scene, map_api, config, observation)
     kind = scene_type(scene.token)
     past_time_us, past_states = past_ego(scene)
-    core = MetricCache(
-        scene_token=scene.token, log_name=scene.log_name, map_location=scene.map_location, ego=ego,
-        pdm_closed_poses=closed.poses, pdm_closed_time_us=closed.time_us, centerline=closed.centerline,
-        route_lane_ids=tuple(closed.route_lane_ids), route_roadblock_ids=tuple(closed.route_roadblock_ids),
-        drivable=drivable, observation=observation,
-    )
     human = human_trajectory(scene) if kind == ORIGINAL else None
     return MetricCacheV2(core, kind, human, past_time_us, past_states, removed), index
 
