@@ -18,17 +18,20 @@ def set_a() -> Path:
     return SET_A
 
 
+def _ingested(root: Path, out: Path):
+    """``root``'s navsim_logs and maps ingested into ``out``."""
+    from clear_data.tables import Dataset
+    from pipelines.ingest import IngestConfig, run
+
+    summary = run(IngestConfig(root / "navsim_logs", root / "maps", out, progress=False))
+    assert not summary.failed, summary.render()
+    return Dataset(out)
+
+
 @pytest.fixture(scope="session")
 def set_a_dataset(set_a, tmp_path_factory):
     """The conformance logs and maps ingested once per test session."""
-    from pipelines.ingest import IngestConfig, run
-
-    out = tmp_path_factory.mktemp("set_a_dataset")
-    summary = run(IngestConfig(set_a / "navsim_logs", set_a / "maps", out, progress=False))
-    assert not summary.failed, summary.render()
-    from clear_data.tables import Dataset
-
-    return Dataset(out)
+    return _ingested(set_a, tmp_path_factory.mktemp("set_a_dataset"))
 
 
 @pytest.fixture(scope="session")
@@ -43,10 +46,4 @@ def world(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def world_dataset(world, tmp_path_factory):
-    from clear_data.tables import Dataset
-    from pipelines.ingest import IngestConfig, run
-
-    out = tmp_path_factory.mktemp("world_dataset")
-    summary = run(IngestConfig(world / "navsim_logs", world / "maps", out, progress=False))
-    assert not summary.failed, summary.render()
-    return Dataset(out)
+    return _ingested(world, tmp_path_factory.mktemp("world_dataset"))
