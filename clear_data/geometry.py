@@ -131,3 +131,51 @@ def ego_corners(rear_axle) -> np.ndarray:
     out[..., 0] = cx + (lat * cl + lon * c)
     out[..., 1] = cy + (lat * sl + lon * s)
     return out
+
+
+def polygon_centroid(quads: np.ndarray) -> np.ndarray:
+    """Centroid of quadrilaterals as GEOS computes it (``Centroid::addShell``).  (K, 4, 2) → (K, 2)
+
+    The ring is closed, every triangle is fanned from the first vertex (its corner sum and twice
+    its signed area accumulated in ring order), then ``Σ a·c / 3 / Σ a``; bit for bit what
+    shapely's ``centroid`` returns (checked on 2M boxes at UTM magnitudes), without building polygons.
+    """
+    ring = np.concatenate([quads, quads[:, :1]], axis=1)  # (K, 5, 2)
+    base = ring[:, 0]
+    cx = np.zeros(len(ring))
+    cy = np.zeros(len(ring))
+    area = np.zeros(len(ring))
+    for i in range(4):
+        p1, p2 = ring[:, i], ring[:, i + 1]
+        a2 = (p1[:, 0] - base[:, 0]) * (p2[:, 1] - base[:, 1]) - (p2[:, 0] - base[:, 0]) * (p1[:, 1] - base[:, 1])
+        cx = cx + a2 * (base[:, 0] + p1[:, 0] + p2[:, 0])
+        cy = cy + a2 * (base[:, 1] + p1[:, 1] + p2[:, 1])
+        area = area + a2
+    return np.stack([cx / 3 / area, cy / 3 / area], axis=-1)
+
+
+_SPLIT = 134217729.0  # 2**27 + 1: Dekker's split of a double into two 26-bit halves
+
+
+def fma(a, b, c) -> np.ndarray:
+    """``a·b + c`` rounded once, as a hardware fused multiply-add gives it, exactly, in plain numpy.
+
+    Dekker's exact product, an exact sum, and one round-to-odd addition (Boldo & Melquiond,
+    "Emulation of FMA and correctly rounded sums", 2008); exact barring overflow and underflow.
+    Needed where the official code's BLAS ``ddot`` fuses its multiply-adds (see ``relative_angle``).
+    """
+    a, b, c = (np.asarray(v, dtype=np.float64) for v in (a, b, c))
+    uh = a * b
+    t = _SPLIT * a
+    ah = t - (t - a)
+    t = _SPLIT * b
+    bh = t - (t - b)
+    ul = ((ah * bh - uh) + ah * (b - bh) + (a - ah) * bh) + (a - ah) * (b - bh)  # uh + ul = a·b exactly
+    th = c + uh
+    z = th - c
+    tl = (c - (th - z)) + (uh - z)  # th + tl = c + uh exactly
+    s = tl + ul
+    z = s - tl
+    e = (tl - (s - z)) + (ul - z)  # s + e = tl + ul exactly
+    odd = np.where((e != 0) & ((s.view(np.int64) & 1) == 0), np.nextafter(s, np.where(e > 0, np.inf, -np.inf)), s)
+    return th + odd

@@ -9,6 +9,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 SET_A = SHARED / "conformance" / "set_a"
+SET_C = SHARED / "conformance" / "set_c"
 
 
 @pytest.fixture(scope="session")
@@ -26,6 +27,13 @@ def _ingested(root: Path, out: Path):
     summary = run(IngestConfig(root / "navsim_logs", root / "maps", out, progress=False))
     assert not summary.failed, summary.render()
     return Dataset(out)
+
+
+@pytest.fixture(scope="session")
+def set_c() -> Path:
+    if not (SET_C / "expected_portable.parquet").is_file():
+        pytest.skip("../shared/conformance/set_c not available")
+    return SET_C
 
 
 @pytest.fixture(scope="session")

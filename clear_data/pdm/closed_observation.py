@@ -118,7 +118,7 @@ def closed_observation(scene: SceneInputs, map_api: MapApi, route: RouteDicts, r
     collided[hit] = ~is_red[hit] | shapely.within(footprint, polygons[0, hit])
 
     heading = np.concatenate([pose[:, 2], np.zeros(R)])
-    observation = _scorer_view(scene, rows, pose, dxy, speed, red_ids, red_polygons)
+    observation = _scorer_view(scene, rows, pose, dxy, speed, red_ids, red_polygons, moved)
     return ClosedObservation(
         tokens=tokens, polygons=polygons, centroids=shapely.get_coordinates(shapely.centroid(polygons)).reshape(M, A + R, 2),
         trees=trees, is_red_light=is_red, is_agent=np.concatenate([agent, np.zeros(R, bool)]), heading=heading,
@@ -126,7 +126,7 @@ def closed_observation(scene: SceneInputs, map_api: MapApi, route: RouteDicts, r
     )
 
 
-def _scorer_view(scene: SceneInputs, rows, pose, dxy, speed, red_ids, red_polygons) -> Observation:
+def _scorer_view(scene: SceneInputs, rows, pose, dxy, speed, red_ids, red_polygons, moved) -> Observation:
     """The forecast as an ``Observation`` at 10 Hz indices 0 … 51, index i holding map i // 2."""
     T = NUM_SAMPLES + SAMPLE_RES
     delta_t = (np.arange(T) // SAMPLE_RES * SAMPLE_RES).astype(np.float64) * STEP_S  # (T,)
@@ -146,4 +146,5 @@ def _scorer_view(scene: SceneInputs, rows, pose, dxy, speed, red_ids, red_polygo
         red_light_tokens=np.asarray([f"{RED_LIGHT_TOKEN}_{c}" for c in red_ids], dtype=object),
         red_light_polygons=red_polygons,
         red_light_present=np.ones((T, len(red_ids)), dtype=bool),
+        polygon_corners=moved[np.arange(T) // SAMPLE_RES],
     )

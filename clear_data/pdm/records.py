@@ -51,6 +51,9 @@ class Observation:
     red_light_polygons: np.ndarray  # (R,) shapely Polygon
     red_light_present: np.ndarray  # (T, R) bool
     step_s: float = 0.1
+    # (T, A, 4, 2) the official polygons' corners where they are not box_corners(x, y, heading):
+    # PDM-Closed's forecast translates the t = 0 corners instead of re-rotating moved centres
+    polygon_corners: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         T, A = np.shape(self.present)
@@ -69,6 +72,8 @@ class Observation:
 
     def corners(self) -> np.ndarray:
         """(T, A, 4, 2) box corners FL, RL, RR, FR (NaN where absent)."""
+        if self.polygon_corners is not None:
+            return self.polygon_corners
         return box_corners(np.stack([self.x, self.y, self.heading], axis=-1), self.length / 2.0, self.width / 2.0)
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from clear_data.geometry import EGO_HALF_LENGTH, EGO_HALF_WIDTH
+from clear_data.geometry import EGO_HALF_LENGTH, EGO_HALF_WIDTH, fma, polygon_centroid
 from clear_data.pdm.config import HEADING, VX, VY, X, Y
 from clear_data.pdm.metrics.footprint import FRONT_LEFT, FRONT_RIGHT, EgoFootprint
 from clear_data.pdm.metrics.overlap import front_edge_intersects, rects_intersect
@@ -59,11 +59,19 @@ def object_boxes(obs: Observation, ignored_tokens=()) -> ObjectBoxes:
 
 
 def relative_angle(ego_pose: np.ndarray, track_xy: np.ndarray) -> np.ndarray:
-    """nuPlan ``get_agent_relative_angle``: NaN when the track sits on the rear axle.  (K, 3), (K, 2) → (K,)"""
+    """nuPlan ``get_agent_relative_angle`` with the official floats.  (K, 3), (K, 2) → (K,)
+
+    ``arccos(np.dot(e, d / np.linalg.norm(d)))`` with e = (cos h, sin h) and d from the rear axle to
+    the track: both the norm (``d.dot(d)``) and the dot product of two 2-vectors go through BLAS
+    ``ddot``, whose scalar tail fuses its multiply-adds, so each is ``fma(x₁, y₁, x₀·y₀)``. Nothing is
+    clipped: a track dead ahead can give e·u = 1 + 2⁻⁵², whose arccos is NaN (neither ahead nor
+    behind), and a track on the rear axle gives NaN too. ``track_xy`` must be the polygon centroid.
+    """
     v = track_xy - ego_pose[:, :2]
     with np.errstate(invalid="ignore", divide="ignore"):
-        u = v / np.linalg.norm(v, axis=-1, keepdims=True)
-        return np.arccos(np.cos(ego_pose[:, 2]) * u[:, 0] + np.sin(ego_pose[:, 2]) * u[:, 1])
+        norm = np.sqrt(fma(v[:, 1], v[:, 1], v[:, 0] * v[:, 0]))
+        u_x, u_y = v[:, 0] / norm, v[:, 1] / norm
+        return np.arccos(fma(np.sin(ego_pose[:, 2]), u_y, np.cos(ego_pose[:, 2]) * u_x))
 
 
 _GROUP_BITS = 6
@@ -157,7 +165,7 @@ def no_at_fault_collision(states: np.ndarray, ego: EgoFootprint, obs: Observatio
     n, t, a = n[first], t[first], a[first]
     ego_speed = np.hypot(states[n, t, VX], states[n, t, VY])
     stopped_track = ~obs.is_agent[a] | (obs.unique_speed[a] <= STOPPED_SPEED_MPS)
-    angle = relative_angle(states[n, t][:, [X, Y, HEADING]], np.stack([obs.x[t, a], obs.y[t, a]], axis=-1))
+    angle = relative_angle(states[n, t][:, [X, Y, HEADING]], polygon_centroid(boxes.corners[t, a]))
     front = front_edge_intersects(
         ego.cx[n, t], ego.cy[n, t], ego.cos[n, t], ego.sin[n, t], EGO_HALF_LENGTH, EGO_HALF_WIDTH,
         obs.x[t, a], obs.y[t, a], boxes.cos[t, a], boxes.sin[t, a], boxes.half_length[a], boxes.half_width[a],

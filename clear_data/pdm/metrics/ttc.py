@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from clear_data.errors import ShapeError
+from clear_data.geometry import polygon_centroid
 from clear_data.pdm.config import HEADING, VX, VY, X, Y
 from clear_data.pdm.metrics.collision import (AHEAD_RAD, BEHIND_RAD, ObjectBoxes, boxes_overlap, first_per_group,
                                               near_pairs, relative_angle)
@@ -79,7 +80,7 @@ def time_to_collision(states: np.ndarray, ego: EgoFootprint, obs: Observation, b
     first = first_per_group((n, a), (t, fi))
     n, t, fi, a = n[first], t[first], fi[first], a[first]
     j = t + np.asarray(future_steps, dtype=np.int64)[fi]
-    angle = relative_angle(states[n, t][:, [X, Y, HEADING]], np.stack([obs.x[j, a], obs.y[j, a]], axis=-1))
+    angle = relative_angle(states[n, t][:, [X, Y, HEADING]], polygon_centroid(boxes.corners[j, a]))
     risky_area = multiple_lanes[n, t] | non_drivable[n, t] | in_intersection[n, t]
     violation = (angle < AHEAD_RAD) | (risky_area & ~(angle > BEHIND_RAD))
     ttc = np.ones(N)

@@ -1,0 +1,91 @@
+"""Flat coloured polygons in map-local metres, packed into one struct of arrays.
+
+Why packed: a map has thousands of surface pieces (roadblocks, dashes, crosswalk stripes, kerb
+faces). Keeping their vertices in one (V, 3) array lets every frame transform, cull and classify
+all of them with a handful of numpy calls; only the drawing itself loops over polygons.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+
+
+@dataclass(frozen=True)
+class PolygonSet:
+    """Polygon p is ``vertices[offsets[p]:offsets[p + 1]]``, filled with ``colours[p]``; the set is drawn
+    in index order (a later polygon covers an earlier one) and p only within ``reach[p]`` of the camera."""
+
+    vertices: np.ndarray  # (V, 3) float64, map-local metres
+    offsets: np.ndarray  # (P + 1,) int64
+    colours: np.ndarray  # (P, 3) uint8
+    centres: np.ndarray  # (P, 2) centre of each polygon's bounding circle
+    radii: np.ndarray  # (P,) its radius
+    reach: np.ndarray  # (P,) m: not drawn when farther from the camera than this
+
+    def __post_init__(self) -> None:
+        p = len(self.offsets) - 1
+        if self.colours.shape != (p, 3) or self.centres.shape != (p, 2) or self.radii.shape != (p,) \
+                or self.reach.shape != (p,) or self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
+            raise ValueError(f"PolygonSet: inconsistent shapes for {p} polygons: colours {self.colours.shape}, "
+                             f"centres {self.centres.shape}, vertices {self.vertices.shape}")
+        if p and (np.diff(self.offsets) < 3).any():
+            raise ValueError("PolygonSet: every polygon needs at least 3 vertices")
+
+    def __len__(self) -> int:
+        return len(self.offsets) - 1
+
+
+class PolygonBuilder:
+    """Collects rings (K, 2) or (K, 3) in draw order."""
+
+    def __init__(self) -> None:
+        self._rings: list[np.ndarray] = []
+        self._colours: list[tuple[int, int, int]] = []
+        self._reach: list[float] = []
+
+    def add(self, ring: np.ndarray, colour, z: float = 0.0, reach: float = np.inf) -> None:
+        ring = np.asarray(ring, dtype=np.float64)
+        if len(ring) > 1 and np.array_equal(ring[0], ring[-1]):
+            ring = ring[:-1]  # shapely closes its rings
+        if len(ring) < 3:
+            return
+        if ring.shape[1] == 2:
+            ring = np.column_stack([ring, np.full(len(ring), z)])
+        self._rings.append(ring)
+        self._colours.append(tuple(int(c) for c in colour))
+        self._reach.append(float(reach))
+
+    def add_shape(self, geometry, colour, z: float = 0.0, reach: float = np.inf) -> None:
+        """Exterior ring(s) of a shapely Polygon / MultiPolygon (the synthetic maps have no holes)."""
+        for part in getattr(geometry, "geoms", [geometry]):
+            if isinstance(part, shapely.Polygon) and not part.is_empty:
+                self.add(np.asarray(part.exterior.coords), colour, z, reach)
+
+    def build(self) -> PolygonSet:
+        if not self._rings:
+            return PolygonSet(np.zeros((0, 3)), np.zeros(1, dtype=np.int64), np.zeros((0, 3), np.uint8),
+                              np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+        lo = np.array([r[:, :2].min(axis=0) for r in self._rings])  # (P, 2)
+        hi = np.array([r[:, :2].max(axis=0) for r in self._rings])
+        return PolygonSet(
+            vertices=np.concatenate(self._rings),
+            offsets=np.concatenate([[0], np.cumsum([len(r) for r in self._rings])]).astype(np.int64),
+            colours=np.array(self._colours, dtype=np.uint8),
+            centres=(lo + hi) / 2, radii=np.hypot(*((hi - lo) / 2).T), reach=np.array(self._reach),
+        )
+
+
+def ribbon(ref, q0, q1, s: np.ndarray) -> np.ndarray:
+    """Ring between lateral offsets q0 and q1 (scalars or per-station) of a RefLine, over stations s (K,).  → (2K, 2)"""
+    s = np.asarray(s, dtype=np.float64)
+    a = ref.offset(np.broadcast_to(np.asarray(q0, dtype=np.float64), s.shape), s)
+    b = ref.offset(np.broadcast_to(np.asarray(q1, dtype=np.float64), s.shape), s)
+    return np.concatenate([a, b[::-1]])
+
+
+def stations(s0: float, s1: float, step: float = 1.0) -> np.ndarray:
+    """Stations from s0 to s1 at most ``step`` apart, both ends included."""
+    return np.linspace(s0, s1, max(2, int(np.ceil(abs(s1 - s0) / step)) + 1))
