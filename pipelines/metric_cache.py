@@ -14,9 +14,9 @@ from clear_data.errors import ClearDataError, NoDataError
 from clear_data.jobs import JobSummary, SceneFailure, ShardResult, failures_table, run_shards
 from clear_data.maps.api import load_map_api
 from clear_data.pdm.config import PRESETS
-from clear_data.pdm.inputs import log_scene_inputs
-from clear_data.pdm.metric_cache import build_metric_cache, caches_to_table
-from clear_data.pdm.metric_cache_v2 import build_metric_cache_v2, caches_v2_to_table
+from clear_data.pdm.cache.inputs import log_scene_inputs
+from clear_data.pdm.cache.metric_cache import build_metric_cache, caches_to_table
+from clear_data.pdm.cache.metric_cache_v2 import build_metric_cache_v2, caches_v2_to_table
 from clear_data.tables import Dataset
 
 # metric version → (builder, rows → table, table name); v1 and v2 caches coexist, named by version

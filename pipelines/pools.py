@@ -378,7 +378,7 @@ def _figure_cache(dataset: Dataset, split: str, log: str, token: str):
     """The scene's v1 metric cache (map and agents), or the v2 one's core when only v2 exists."""
     import pyarrow.compute as pc
 
-    from clear_data.pdm.metric_cache import caches_from_table
+    from clear_data.pdm.cache.metric_cache import caches_from_table
 
     for table, core in (("metric_cache_v1", False), ("metric_cache_v2", True)):
         if dataset.shard_path(table, log, {"split": split}).is_file():
@@ -386,7 +386,7 @@ def _figure_cache(dataset: Dataset, split: str, log: str, token: str):
             rows = rows.filter(pc.equal(rows.column("scene_token"), token))
             if rows.num_rows:
                 if core:
-                    from clear_data.pdm.metric_cache_v2 import caches_v2_from_table
+                    from clear_data.pdm.cache.metric_cache_v2 import caches_v2_from_table
 
                     return caches_v2_from_table(rows)[0].core
                 return caches_from_table(rows)[0]

@@ -19,8 +19,8 @@ import pyarrow.compute as pc
 from clear_data.errors import ClearDataError, NoDataError, SceneError
 from clear_data.jobs import JobSummary, SceneFailure, ShardResult, failures_table, run_shards
 from clear_data.pdm.config import NAVSIM_V1
-from clear_data.pdm.evaluate import scoring_context
-from clear_data.pdm.metric_cache import caches_from_table
+from clear_data.pdm.scoring.evaluate import scoring_context
+from clear_data.pdm.cache.metric_cache import caches_from_table
 from clear_data.positives.config import AdmissionThresholds, SelectionConfig
 from clear_data.positives.inputs import choose_vocabulary_size, read_log_experts, read_vocabulary, vocabulary_digest
 from clear_data.positives.select import select_positives

@@ -18,11 +18,11 @@ import pyarrow.dataset as ds
 
 from clear_data.errors import ConfigError, NoDataError
 from clear_data.jobs import parallel_map
-from clear_data.pdm.candidates import Candidates, check_known_scenes, read_candidates
-from clear_data.pdm.evaluate import score_candidates
-from clear_data.pdm.evaluate_v2 import previous_frame, score_candidates_v2, with_extended_comfort
-from clear_data.pdm.metric_cache import caches_from_table
-from clear_data.pdm.metric_cache_v2 import caches_v2_from_table
+from clear_data.pdm.scoring.candidates import Candidates, check_known_scenes, read_candidates
+from clear_data.pdm.scoring.evaluate import score_candidates
+from clear_data.pdm.scoring.evaluate_v2 import previous_frame, score_candidates_v2, with_extended_comfort
+from clear_data.pdm.cache.metric_cache import caches_from_table
+from clear_data.pdm.cache.metric_cache_v2 import caches_v2_from_table
 from clear_data.tables import Dataset, load_schema, write_parquet
 from pipelines import ingest, metric_cache
 

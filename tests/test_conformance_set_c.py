@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from clear_data.cli import main as cli
+from pipelines.cli import main as cli
 
 COLUMNS = {"pdms": ("nc", "dac", "ddc", "ep", "ttc", "comfort", "pdms"),
            "epdms": ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec", "epdms")}

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pyarrow.parquet as pq
 
-from clear_data.cli import main as cli
+from pipelines.cli import main as cli
 
 SUB_SCORES = ("nc", "dac", "ddc", "ep", "ttc", "comfort", "pdms")
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from clear_data.cli import main as cli
+from pipelines.cli import main as cli
 from clear_data.tables import Dataset
 
 

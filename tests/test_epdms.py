@@ -14,9 +14,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from clear_data.maps.api import load_map_api
-from clear_data.pdm.evaluate_v2 import previous_frame, score_candidates_v2, scoring_context_v2, with_extended_comfort
-from clear_data.pdm.inputs import log_scene_inputs
-from clear_data.pdm.metric_cache_v2 import build_metric_cache_v2, caches_v2_from_table, caches_v2_to_table
+from clear_data.pdm.scoring.evaluate_v2 import previous_frame, score_candidates_v2, scoring_context_v2, with_extended_comfort
+from clear_data.pdm.cache.inputs import log_scene_inputs
+from clear_data.pdm.cache.metric_cache_v2 import build_metric_cache_v2, caches_v2_from_table, caches_v2_to_table
 
 SPLIT = "synthetic"
 EXACT = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc")

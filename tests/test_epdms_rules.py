@@ -17,20 +17,20 @@ import shapely
 
 from clear_data.errors import ConfigError, ShapeError
 from clear_data.pdm import config
-from clear_data.pdm.drivable import index_drivable_map
-from clear_data.pdm.epdms import apply_human_filter, ep_v2, epdms, human_zero_metrics, proposal_metrics_v2
-from clear_data.pdm.evaluate_v2 import PreviousFrame, score_candidates_v2, with_extended_comfort
-from clear_data.pdm.metric_cache import MetricCache
-from clear_data.pdm.metric_cache_v2 import ORIGINAL, MetricCacheV2, remove_initial_overlaps
-from clear_data.pdm.metrics.extended_comfort import extended_comfort, overlap_steps
-from clear_data.pdm.metrics.footprint import ego_coords
-from clear_data.pdm.metrics.history_comfort import history_comfort, history_states
-from clear_data.pdm.metrics.lane_keeping import lane_keeping, longest_run
-from clear_data.pdm.metrics.traffic_light import traffic_light_compliance
-from clear_data.pdm.observation import red_lights_from_status
-from clear_data.pdm.path import PDMPath
+from clear_data.pdm.spatial.drivable import index_drivable_map
+from clear_data.pdm.scoring.epdms import apply_human_filter, ep_v2, epdms, human_zero_metrics, proposal_metrics_v2
+from clear_data.pdm.scoring.evaluate_v2 import PreviousFrame, score_candidates_v2, with_extended_comfort
+from clear_data.pdm.cache.metric_cache import MetricCache
+from clear_data.pdm.cache.metric_cache_v2 import ORIGINAL, MetricCacheV2, remove_initial_overlaps
+from clear_data.pdm.scoring.metrics.extended_comfort import extended_comfort, overlap_steps
+from clear_data.pdm.scoring.footprint import ego_coords
+from clear_data.pdm.scoring.metrics.history_comfort import history_comfort, history_states
+from clear_data.pdm.scoring.metrics.lane_keeping import lane_keeping, longest_run
+from clear_data.pdm.scoring.metrics.traffic_light import traffic_light_compliance
+from clear_data.pdm.cache.observation import red_lights_from_status
+from clear_data.pdm.spatial.path import PDMPath
 from clear_data.pdm.records import DrivableMap, EgoState, Observation
-from clear_data.pdm.scorer import ScoringContext
+from clear_data.pdm.scoring.scorer import ScoringContext
 
 T = 41
 T0_US = 1_631_028_803_611_113

@@ -11,7 +11,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from clear_data.cli import main as cli
+from pipelines.cli import main as cli
 from clear_data.errors import SchemaError
 from clear_data.geometry import absolute_to_relative, yaw_from_quaternion
 from clear_data.navsim.log import load_pickle, read_log

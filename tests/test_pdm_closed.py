@@ -13,15 +13,15 @@ import shapely
 
 from clear_data.geometry import ego_center_pose
 from clear_data.maps.api import LANE, LANE_CONNECTOR, ROADBLOCK, ROADBLOCK_CONNECTOR, BlockGraph, LaneGraph, MapApi
-from clear_data.pdm import proposals as prop
-from clear_data.pdm.centerline import centerline_lanes, discrete_centerline, starting_lane
-from clear_data.pdm.closed_observation import closed_observation
+from clear_data.pdm.closed import proposals as prop
+from clear_data.pdm.closed.centerline import centerline_lanes, discrete_centerline, starting_lane
+from clear_data.pdm.closed.forecast import closed_observation
 from clear_data.pdm.config import NAVSIM_V1, NAVSIM_V2
-from clear_data.pdm.drivable import build_drivable_map
-from clear_data.pdm.inputs import SceneInputs, log_scene_inputs
-from clear_data.pdm.path import PDMPath
-from clear_data.pdm.pdm_closed import pdm_closed_trajectory
-from clear_data.pdm.route import bfs_roadblocks, correct_route, load_route
+from clear_data.pdm.spatial.drivable import build_drivable_map
+from clear_data.pdm.cache.inputs import SceneInputs, log_scene_inputs
+from clear_data.pdm.spatial.path import PDMPath
+from clear_data.pdm.closed.planner import pdm_closed_trajectory
+from clear_data.pdm.closed.route import bfs_roadblocks, correct_route, load_route
 
 # ----------------------------------------------------------------------------- conformance
 
@@ -83,7 +83,7 @@ def test_official_trajectory_is_one_of_the_unrolled_proposals(closed_set):
 
 @pytest.mark.parametrize("config", [NAVSIM_V1, NAVSIM_V2], ids=["v1", "v2"])
 def test_pdm_closed_trajectory_matches_official(closed_set, config):
-    pytest.importorskip("clear_data.pdm.closed_scoring")
+    pytest.importorskip("clear_data.pdm.scoring.closed_scoring")
     scenes, maps, expected, expected_v2 = closed_set
     table = expected if config is NAVSIM_V1 else expected_v2
     for scene in scenes:
@@ -241,7 +241,7 @@ def test_route_correction_prepends_the_block_the_ego_starts_in():
 
 
 def test_route_correction_inserts_missing_links_and_cuts_loops():
-    from clear_data.pdm.route import _remove_route_loops
+    from clear_data.pdm.closed.route import _remove_route_loops
 
     api = _straight_road()
     assert correct_route(api, load_route(api, ["100", "101"]), np.array([5.0, 0.0, 0.0])) == ["100", "200", "101"]
@@ -273,7 +273,7 @@ def test_dead_end_starting_lane_keeps_the_deepest_expanded_lane():
 
 
 def test_batched_path_interpolation_and_lane_distance_equal_the_per_path_calls():
-    from clear_data.pdm.metrics.lane_keeping import beyond_line
+    from clear_data.pdm.scoring.metrics.lane_keeping import beyond_line
 
     s = np.arange(0.0, 120.0, 1.0)
     xy = np.column_stack([60 * np.sin(s / 60), 60 * (1 - np.cos(s / 60))])  # a 60 m arc

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clear_data.pdm.metrics.driving_direction import numpy_sum, window_sums
+from clear_data.pdm.scoring.metrics.driving_direction import numpy_sum, window_sums
 
 
 @pytest.mark.parametrize("n", list(range(1, 30)) + [64, 127, 128])
@@ -33,7 +33,7 @@ def test_projection_by_tree_and_by_chunks_equals_shapely():
     on a zig-zag with long and zero-length segments, ties on its symmetry axis, NaN points."""
     import shapely
 
-    from clear_data.pdm.path import locate_points
+    from clear_data.pdm.spatial.path import locate_points
 
     rng = np.random.default_rng(9)
     x = np.cumsum(rng.uniform(0.0, 6.0, 400))

@@ -17,10 +17,10 @@ import shapely.affinity
 
 from clear_data.errors import ConfigError, ShapeError
 from clear_data.pdm import config
-from clear_data.pdm.drivable import index_drivable_map, is_in_layer, points_in_polygons
-from clear_data.pdm.path import PDMPath
+from clear_data.pdm.spatial.drivable import index_drivable_map, is_in_layer, points_in_polygons
+from clear_data.pdm.spatial.path import PDMPath
 from clear_data.pdm.records import DrivableMap, Observation
-from clear_data.pdm.scorer import ScoringContext, aggregate_pdms, ep_paired, ep_pool, proposal_metrics, score_proposals
+from clear_data.pdm.scoring.scorer import ScoringContext, aggregate_pdms, ep_paired, ep_pool, proposal_metrics, score_proposals
 
 T_STATES, T_OBS = 41, 51
 EGO_LANE_Y = -1.75

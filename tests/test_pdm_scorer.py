@@ -15,12 +15,12 @@ import shapely
 
 from clear_data.geometry import ego_center_pose
 from clear_data.maps.api import load_map_api
-from clear_data.pdm.drivable import build_drivable_map, index_drivable_map, points_in_polygons
-from clear_data.pdm.inputs import log_scene_inputs
-from clear_data.pdm.metrics.comfort import comfort_checks
-from clear_data.pdm.observation import gt_observation
-from clear_data.pdm.path import PDMPath
-from clear_data.pdm.scorer import ScoringContext, score_proposals
+from clear_data.pdm.spatial.drivable import build_drivable_map, index_drivable_map, points_in_polygons
+from clear_data.pdm.cache.inputs import log_scene_inputs
+from clear_data.pdm.scoring.metrics.comfort import comfort_checks
+from clear_data.pdm.cache.observation import gt_observation
+from clear_data.pdm.spatial.path import PDMPath
+from clear_data.pdm.scoring.scorer import ScoringContext, score_proposals
 
 SPLIT = "synthetic"
 
@@ -146,7 +146,7 @@ def test_comfort_operators_agree_with_scipy(conformance):
     """The matrix form of savgol_filter gives the same six verdicts as SciPy itself on every candidate."""
     from scipy.signal import savgol_filter
 
-    from clear_data.pdm.metrics import comfort as c
+    from clear_data.pdm.scoring.metrics import comfort as c
 
     def scipy_checks(states):
         t = np.arange(states.shape[1]) * 0.1

@@ -37,9 +37,9 @@ def _copy(dataset: Dataset, parent: Path, name: str) -> Dataset:
 def base(world_dataset, tmp_path_factory):
     """(dataset, cached tokens, one uncached token of a cached log)."""
     from clear_data.maps.api import load_map_api
-    from clear_data.pdm.inputs import log_scene_inputs
-    from clear_data.pdm.metric_cache import build_metric_cache, caches_to_table
-    from clear_data.pdm.metric_cache_v2 import build_metric_cache_v2, caches_v2_to_table
+    from clear_data.pdm.cache.inputs import log_scene_inputs
+    from clear_data.pdm.cache.metric_cache import build_metric_cache, caches_to_table
+    from clear_data.pdm.cache.metric_cache_v2 import build_metric_cache_v2, caches_v2_to_table
     from clear_data.trajectory.kinematic import sample_trajectories
     from clear_data.trajectory.maneuvers import ManeuverConfig
     from clear_data.trajectory.vocabulary import KMeansConfig, build_vocabulary
@@ -123,8 +123,8 @@ def test_small_run_tables_counts_and_failures(small):
 
 
 def test_scores_match_a_direct_rescoring_and_labels_are_consistent(small):
-    from clear_data.pdm.evaluate import score_candidates
-    from clear_data.pdm.metric_cache import caches_from_table
+    from clear_data.pdm.scoring.evaluate import score_candidates
+    from clear_data.pdm.cache.metric_cache import caches_from_table
     from clear_data.trajectory.experts import list_array_to_numpy
 
     dataset, cached, _, _ = small

@@ -36,8 +36,8 @@ def base(world_dataset, tmp_path_factory):
     """(dataset, {log: split}, cached tokens): metric cache for the first scenes of the fastest log and of
     the slowest (stationary) log; the third log has none. Two vocabularies: K = 64 and K = 8 reversing."""
     from clear_data.maps.api import load_map_api
-    from clear_data.pdm.inputs import log_scene_inputs
-    from clear_data.pdm.metric_cache import build_metric_cache, caches_to_table
+    from clear_data.pdm.cache.inputs import log_scene_inputs
+    from clear_data.pdm.cache.metric_cache import build_metric_cache, caches_to_table
     from clear_data.trajectory.kinematic import sample_trajectories
     from clear_data.trajectory.maneuvers import ManeuverConfig
     from clear_data.trajectory.vocabulary import KMeansConfig, Vocabulary, build_vocabulary
@@ -156,8 +156,8 @@ def test_scene_positives_checks_shapes():
 
 # -- the stage ----------------------------------------------------------------------------------
 def test_every_positive_is_feasible_and_matches_a_rescoring(computed):
-    from clear_data.pdm.evaluate import score_candidates
-    from clear_data.pdm.metric_cache import caches_from_table
+    from clear_data.pdm.scoring.evaluate import score_candidates
+    from clear_data.pdm.cache.metric_cache import caches_from_table
     from pipelines.positives import load_positives
 
     dataset, logs, cached, summary = computed
@@ -299,7 +299,7 @@ def test_missing_inputs_raise_named_errors(computed, tmp_path):
 
 
 def test_bad_expert_is_a_named_error(computed):
-    from clear_data.pdm.metric_cache import caches_from_table
+    from clear_data.pdm.cache.metric_cache import caches_from_table
     from clear_data.positives import select_positives
 
     dataset, logs, *_ = computed

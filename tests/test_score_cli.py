@@ -7,7 +7,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from clear_data.cli import main as cli
+from pipelines.cli import main as cli
 from clear_data.tables import load_schema
 
 

@@ -61,8 +61,8 @@ class PoolMetric:
 
 
 def _pdms() -> PoolMetric:
-    from clear_data.pdm.evaluate import score_candidates, scoring_context
-    from clear_data.pdm.metric_cache import caches_from_table
+    from clear_data.pdm.scoring.evaluate import score_candidates, scoring_context
+    from clear_data.pdm.cache.metric_cache import caches_from_table
 
     return PoolMetric("pdms", VERSIONS["pdms"], "navsim_v1", "metric_cache_v1", caches_from_table, scoring_context,
                       lambda cache, poses, context: score_candidates(cache, poses, context=context))
@@ -70,10 +70,10 @@ def _pdms() -> PoolMetric:
 
 def _epdms(human_filter: bool) -> PoolMetric:
     try:
-        from clear_data.pdm.evaluate_v2 import score_candidates_v2, scoring_context_v2
-        from clear_data.pdm.metric_cache_v2 import caches_v2_from_table
+        from clear_data.pdm.scoring.evaluate_v2 import score_candidates_v2, scoring_context_v2
+        from clear_data.pdm.cache.metric_cache_v2 import caches_v2_from_table
     except ImportError as exc:  # the v2 path is optional until it lands
-        raise ConfigError(f"--metrics epdms needs the NAVSIM v2 scorer (clear_data.pdm.evaluate_v2): {exc}") from exc
+        raise ConfigError(f"--metrics epdms needs the NAVSIM v2 scorer (clear_data.pdm.scoring.evaluate_v2): {exc}") from exc
 
     def score(cache, poses, context):
         return score_candidates_v2(cache, poses, human_filter=human_filter, context=context)

@@ -11,9 +11,9 @@ import numpy as np
 
 from clear_data.errors import ShapeError
 from clear_data.pdm.config import NAVSIM_V1, PdmConfig
-from clear_data.pdm.evaluate import score_candidates
-from clear_data.pdm.metric_cache import MetricCache
-from clear_data.pdm.scorer import ScoringContext
+from clear_data.pdm.scoring.evaluate import score_candidates
+from clear_data.pdm.cache.metric_cache import MetricCache
+from clear_data.pdm.scoring.scorer import ScoringContext
 from clear_data.positives.config import AdmissionThresholds, SelectionConfig
 from clear_data.positives.records import AdmissionScores, PositiveSet, VocabularyEntries
 from clear_data.positives.sampling import farthest_point_sampling, scene_rng

@@ -30,9 +30,9 @@ def build(scene_token: str, n: int, work: Path):
 
     from clear_data.maps.api import load_map_api
     from clear_data.pdm.config import NAVSIM_V1, NAVSIM_V2
-    from clear_data.pdm.inputs import log_scene_inputs
-    from clear_data.pdm.metric_cache import build_metric_cache
-    from clear_data.pdm.metric_cache_v2 import build_metric_cache_v2
+    from clear_data.pdm.cache.inputs import log_scene_inputs
+    from clear_data.pdm.cache.metric_cache import build_metric_cache
+    from clear_data.pdm.cache.metric_cache_v2 import build_metric_cache_v2
 
     dataset = ingest_set_a(work)
     scenes = pq.read_table(SET_A / "pdm_closed_v2.parquet", columns=["scene_token", "log_name"]).to_pylist()
@@ -62,8 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     if not (SET_A / "expected_v2.parquet").is_file():
         print(f"{SET_A} not available")
         return 1
-    from clear_data.pdm.evaluate import score_candidates, scoring_context
-    from clear_data.pdm.evaluate_v2 import PreviousFrame, score_candidates_v2, scoring_context_v2, with_extended_comfort
+    from clear_data.pdm.scoring.evaluate import score_candidates, scoring_context
+    from clear_data.pdm.scoring.evaluate_v2 import PreviousFrame, score_candidates_v2, scoring_context_v2, with_extended_comfort
 
     with tempfile.TemporaryDirectory() as work:
         cache_v1, index_v1, cache_v2, index_v2, pool = build(args.scene, args.n, Path(work))

@@ -28,8 +28,8 @@ def _scenes(work: Path):
 
     from clear_data.geometry import ego_center_pose
     from clear_data.maps.api import load_map_api
-    from clear_data.pdm.drivable import build_drivable_map, index_drivable_map
-    from clear_data.pdm.inputs import log_scene_inputs
+    from clear_data.pdm.spatial.drivable import build_drivable_map, index_drivable_map
+    from clear_data.pdm.cache.inputs import log_scene_inputs
 
     dataset = ingest_set_a(work)
     logs = sorted(set(pq.read_table(SET_A / "pdm_closed.parquet")["log_name"].to_pylist()))
@@ -44,14 +44,14 @@ def _scenes(work: Path):
 
 def _stages(scene, map_api, drivable, index, config) -> dict[str, float]:
     """One PDM-Closed call split into its stages (same calls as ``pdm_closed.plan``)."""
-    from clear_data.pdm import proposals as prop
-    from clear_data.pdm.centerline import centerline_lanes, discrete_centerline, starting_lane
-    from clear_data.pdm.closed_observation import closed_observation
-    from clear_data.pdm.closed_scoring import scorer_for
-    from clear_data.pdm.path import PDMPath
-    from clear_data.pdm.route import correct_route, load_route
-    from clear_data.pdm.scorer import ScoringContext
-    from clear_data.pdm.simulator import simulate
+    from clear_data.pdm.closed import proposals as prop
+    from clear_data.pdm.closed.centerline import centerline_lanes, discrete_centerline, starting_lane
+    from clear_data.pdm.closed.forecast import closed_observation
+    from clear_data.pdm.scoring.closed_scoring import scorer_for
+    from clear_data.pdm.spatial.path import PDMPath
+    from clear_data.pdm.closed.route import correct_route, load_route
+    from clear_data.pdm.scoring.scorer import ScoringContext
+    from clear_data.pdm.simulation.simulator import simulate
 
     times: dict[str, float] = {}
     clock = [time.process_time()]
@@ -96,8 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{SET_A} not available")
         return 1
     from clear_data.pdm.config import PRESETS
-    from clear_data.pdm.drivable import index_drivable_map
-    from clear_data.pdm.pdm_closed import pdm_closed_trajectory
+    from clear_data.pdm.spatial.drivable import index_drivable_map
+    from clear_data.pdm.closed.planner import pdm_closed_trajectory
 
     config = PRESETS[args.version]
     with tempfile.TemporaryDirectory() as work:

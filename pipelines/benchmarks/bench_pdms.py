@@ -42,11 +42,11 @@ def _cpu(fn, repeats: int = 1):
 
 def main() -> None:
     from clear_data.maps.api import load_map_api
-    from clear_data.pdm.evaluate import reference_poses, score_candidates, scoring_context
-    from clear_data.pdm.inputs import log_scene_inputs
-    from clear_data.pdm.metric_cache import build_metric_cache
-    from clear_data.pdm.simulator import simulate_batches
-    from clear_data.pdm.trajectory import candidate_poses
+    from clear_data.pdm.scoring.evaluate import reference_poses, score_candidates, scoring_context
+    from clear_data.pdm.cache.inputs import log_scene_inputs
+    from clear_data.pdm.cache.metric_cache import build_metric_cache
+    from clear_data.pdm.simulation.simulator import simulate_batches
+    from clear_data.pdm.simulation.trajectory import candidate_poses
     from clear_data.tables import Dataset
     from clear_data.trajectory.kinematic import sample_trajectories
     from pipelines.ingest import IngestConfig

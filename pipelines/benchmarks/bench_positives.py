@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from clear_data.pdm.evaluate import score_candidates, scoring_context
-from clear_data.pdm.metric_cache import caches_from_table
+from clear_data.pdm.scoring.evaluate import score_candidates, scoring_context
+from clear_data.pdm.cache.metric_cache import caches_from_table
 from clear_data.positives import AdmissionScores, SelectionConfig, admission_gates, farthest_point_sampling
 from clear_data.positives.inputs import read_log_experts, read_vocabulary, vocabulary_sizes
 from clear_data.positives.sampling import scene_rng

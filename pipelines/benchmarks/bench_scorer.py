@@ -28,11 +28,11 @@ def build(scene_token: str, n: int, work: Path):
 
     from clear_data.geometry import ego_center_pose
     from clear_data.maps.api import load_map_api
-    from clear_data.pdm.drivable import build_drivable_map, index_drivable_map
-    from clear_data.pdm.inputs import log_scene_inputs
-    from clear_data.pdm.observation import gt_observation
-    from clear_data.pdm.path import PDMPath
-    from clear_data.pdm.scorer import ScoringContext
+    from clear_data.pdm.spatial.drivable import build_drivable_map, index_drivable_map
+    from clear_data.pdm.cache.inputs import log_scene_inputs
+    from clear_data.pdm.cache.observation import gt_observation
+    from clear_data.pdm.spatial.path import PDMPath
+    from clear_data.pdm.scoring.scorer import ScoringContext
 
     dataset = ingest_set_a(work)
     pdm = {r["scene_token"]: r for r in pq.read_table(SET_A / "pdm_closed.parquet").to_pylist()}[scene_token]
@@ -54,13 +54,13 @@ def build(scene_token: str, n: int, work: Path):
 
 def stages(context, pool, repeats: int) -> None:
     from clear_data.pdm import config
-    from clear_data.pdm.drivable import is_in_layer
-    from clear_data.pdm.metrics import collision, ttc
-    from clear_data.pdm.metrics.comfort import comfort
-    from clear_data.pdm.metrics.driving_direction import driving_direction_compliance
-    from clear_data.pdm.metrics.ego_areas import ego_areas
-    from clear_data.pdm.metrics.footprint import ego_footprint
-    from clear_data.pdm.metrics.progress import ego_progress
+    from clear_data.pdm.spatial.drivable import is_in_layer
+    from clear_data.pdm.scoring.metrics import collision, ttc
+    from clear_data.pdm.scoring.metrics.comfort import comfort
+    from clear_data.pdm.scoring.metrics.driving_direction import driving_direction_compliance
+    from clear_data.pdm.scoring.areas import ego_areas
+    from clear_data.pdm.scoring.footprint import ego_footprint
+    from clear_data.pdm.scoring.metrics.progress import ego_progress
 
     obs = context.observation
     rows = []
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     if not (SET_A / "simulated.parquet").is_file():
         print(f"{SET_A} not available")
         return 1
-    from clear_data.pdm.scorer import score_proposals
+    from clear_data.pdm.scoring.scorer import score_proposals
 
     with tempfile.TemporaryDirectory() as work:
         context, pool = build(args.scene, args.n, Path(work))

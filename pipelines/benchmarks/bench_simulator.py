@@ -20,8 +20,8 @@ from pipelines.benchmarks._common import SET_A  # before numpy: per-core timings
 import numpy as np  # noqa: E402
 
 from clear_data.pdm.records import EgoState  # noqa: E402
-from clear_data.pdm.simulator import simulate  # noqa: E402
-from clear_data.pdm.trajectory import candidate_poses, candidate_states  # noqa: E402
+from clear_data.pdm.simulation.simulator import simulate  # noqa: E402
+from clear_data.pdm.simulation.trajectory import candidate_poses, candidate_states  # noqa: E402
 
 
 def set_a_pool(n: int, scene: str) -> tuple[np.ndarray, EgoState]:

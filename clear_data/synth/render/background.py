@@ -20,6 +20,7 @@ from PIL import Image
 from clear_data.synth.render import palette
 from clear_data.synth.render.camera import CameraModel
 
+FOG_START = 0.05  # fog fractions below this (ground nearer than ~13 m) are dropped, the rest rescaled
 _CACHE: dict[bytes, "Background"] = {}
 _CACHE_MAX = 32
 
@@ -27,8 +28,14 @@ _CACHE_MAX = 32
 @dataclass(frozen=True)
 class Background:
     image: Image.Image  # RGB: sky above the horizon, bare ground below
-    haze: Image.Image  # RGB: the horizon colour everywhere
-    fog: Image.Image  # L: 255 · fog fraction on the ground, 0 in the sky
+    box: tuple[int, int, int, int] | None  # (left, top, right, bottom) px of the rows the haze touches
+    haze: Image.Image | None  # RGB: the horizon colour, the size of box
+    fog: Image.Image | None  # L: 255 · fog fraction within box
+
+    def apply_haze(self, image: Image.Image) -> None:
+        """Blend the haze over ``image`` in place (it must be the size of the background)."""
+        if self.box is not None:
+            image.paste(self.haze, self.box, self.fog)
 
 
 def _build(camera: CameraModel, height: float) -> Background:
@@ -52,11 +59,15 @@ def _build(camera: CameraModel, height: float) -> Background:
     image = np.where(below[..., None], ground, sky)
     distance = np.where(below, max(height, 0.05) / np.maximum(-sin_e, 1e-9), np.inf)  # (H, W) m along the ray
     fog = np.where(below, 1.0 - np.exp(-distance / palette.FOG_DISTANCE), 0.0)
-    return Background(
-        image=Image.fromarray(np.rint(image).astype(np.uint8), "RGB"),
-        haze=Image.new("RGB", (width, rows), palette.rgb(palette.SKY_HORIZON)),
-        fog=Image.fromarray(np.rint(255.0 * fog).astype(np.uint8), "L"),
-    )
+    fog = np.clip((fog - FOG_START) / (1.0 - FOG_START), 0.0, 1.0)  # none on the nearest ground: fewer rows to blend
+    mask = np.rint(255.0 * fog).astype(np.uint8)  # (H, W)
+    used = np.flatnonzero(mask.any(axis=1))
+    image = Image.fromarray(np.rint(image).astype(np.uint8), "RGB")
+    if not len(used):
+        return Background(image, None, None, None)
+    box = (0, int(used[0]), width, int(used[-1]) + 1)
+    haze = Image.new("RGB", (width, box[3] - box[1]), palette.rgb(palette.SKY_HORIZON))
+    return Background(image, box, haze, Image.fromarray(mask[box[1]:box[3]], "L"))
 
 
 def background(camera: CameraModel) -> Background:

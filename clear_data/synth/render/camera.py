@@ -38,6 +38,17 @@ def scaled_intrinsic(size: tuple[int, int], intrinsic: np.ndarray = INTRINSIC,
     return scale @ np.asarray(intrinsic, dtype=np.float64)
 
 
+def with_image_size(frames: list[dict], size: tuple[int, int]) -> list[dict]:
+    """Copies of log frames whose every camera carries ``scaled_intrinsic(size)``: the log to write next to
+    ``size`` images (the input frames are not changed; arrays other than the intrinsics are shared)."""
+    k = scaled_intrinsic(size)
+    out = []
+    for frame in frames:
+        cams = {name: {**cam, "cam_intrinsic": k.copy()} for name, cam in frame["cams"].items()}
+        out.append({**frame, "cams": cams})
+    return out
+
+
 def image_intrinsic(log_intrinsic: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """The intrinsic of the image drawn at ``size``. A log written for ``size`` images already carries
     ``scaled_intrinsic(size)`` and is used as is; any other matrix is taken to describe a ``NATIVE_SIZE``

@@ -26,13 +26,16 @@ def clip_polygon(points: np.ndarray, planes: np.ndarray) -> np.ndarray:
             continue
         if not inside.any():
             return points[:0]
-        nxt = np.roll(points, -1, axis=0)  # (K, 3) end of each edge
-        d_next = np.roll(d, -1)
+        nxt = np.concatenate([points[1:], points[:1]])  # (K, 3) end of each edge
+        d_next = np.concatenate([d[1:], d[:1]])
         crossing = inside != (d_next >= 0.0)  # (K,) edge i → i+1 crosses the plane
         t = np.where(crossing, d / np.where(crossing, d - d_next, 1.0), 0.0)
-        hit = points + t[:, None] * (nxt - points)  # (K, 3)
-        # edge i emits its start (if kept) then its crossing point (if any)
-        points = np.stack([points, hit], axis=1).reshape(-1, 3)[np.stack([inside, crossing], axis=1).ravel()]
+        both = np.empty((len(points), 2, 3))
+        both[:, 0] = points
+        both[:, 1] = points + t[:, None] * (nxt - points)  # crossing point of edge i
+        keep = np.empty((len(points), 2), dtype=bool)
+        keep[:, 0], keep[:, 1] = inside, crossing
+        points = both.reshape(-1, 3)[keep.ravel()]  # edge i emits its start (if kept), then its crossing (if any)
     return points if len(points) >= 3 else points[:0]
 
 

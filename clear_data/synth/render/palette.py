@@ -40,7 +40,7 @@ LAMP_DARK = {"red": (70, 22, 20), "amber": (70, 54, 16), "green": (18, 62, 32)}
 
 # lighting of solid faces: ambient + diffuse · max(0, n · sun), sun fixed in the map frame
 SUN = np.array([0.45, 0.3, 0.84]) / np.linalg.norm([0.45, 0.3, 0.84])
-AMBIENT, DIFFUSE = 0.48, 0.52
+AMBIENT, DIFFUSE = 0.6, 0.45
 DEPTH_SCALE = 160.0  # m: a solid at distance d is darkened by exp(-d / DEPTH_SCALE) …
 DEPTH_FLOOR = 0.45  # … but never below this factor
 EDGE_SHADE = 0.7  # outline of a solid's face relative to its fill

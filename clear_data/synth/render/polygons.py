@@ -37,6 +37,13 @@ class PolygonSet:
     def __len__(self) -> int:
         return len(self.offsets) - 1
 
+    def take(self, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Vertices and offsets of polygons ``keep`` (P',) only.  → (V', 3), (P' + 1,)"""
+        lengths = np.diff(self.offsets)[keep]  # (P',)
+        offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+        index = np.repeat(self.offsets[keep] - offsets[:-1], lengths) + np.arange(offsets[-1])
+        return self.vertices[index], offsets
+
 
 class PolygonBuilder:
     """Collects rings (K, 2) or (K, 3) in draw order."""
