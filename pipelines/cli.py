@@ -195,17 +195,18 @@ def _pca(args) -> int:
 def _add_metric_cache(sub):
     p = sub.add_parser("metric-cache", help="PDM-Closed reference, drivable map and GT observation per scene")
     p.add_argument("--dataset", type=Path, required=True)
-    p.add_argument("--version", choices=("navsim_v1", "navsim_v2"), default="navsim_v1",
-                   help="navsim_v1 (for PDMS) or navsim_v2 (for EPDMS); the two caches coexist")
+    p.add_argument("--version", default="pdms",
+                   help="pdms (NAVSIM v1.1, alias navsim_v1) or epdms (NAVSIM v2, alias navsim_v2); the two caches coexist")
     p.add_argument("--workers", type=int, default=1)
     p.set_defaults(func=_metric_cache)
 
 
 def _metric_cache(args) -> int:
-    from pipelines.metric_cache import BUILDERS, MetricCacheConfig, run
+    from clear_data.pdm.versions import metric_version
+    from pipelines.metric_cache import MetricCacheConfig, run
 
     summary = run(MetricCacheConfig(args.dataset, args.version, args.workers))
-    print(summary.render([BUILDERS[args.version][2], "failures"]))
+    print(summary.render([metric_version(args.version).cache_table, "failures"]))
     return 1 if summary.failed or summary.rows("failures") else 0
 
 

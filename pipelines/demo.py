@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from clear_data.navsim.records import nested
+from clear_data.pdm.versions import PDMS
 from clear_data.tables import Dataset, write_parquet
+from clear_data.tables.codecs import nested
 from clear_data.tables.sql import query
 
 EXAMPLE_SQL = """
@@ -55,7 +56,16 @@ def baseline_candidates(dataset: Dataset, path: Path) -> pa.Table:
 def run(config: DemoConfig) -> int:
     import polars as pl
 
-    from pipelines import ingest, metric_cache, pca, pools, positives, score, synth, vocabulary
+    from pipelines import (
+        ingest,
+        metric_cache,
+        pca,
+        pools,
+        positives,
+        score,
+        synth,
+        vocabulary,
+    )
 
     start = time.perf_counter()
     out = Path(config.out)
@@ -75,7 +85,7 @@ def run(config: DemoConfig) -> int:
     frame = pl.from_arrow(scores).with_columns(
         pl.when(pl.col("candidate_id") == 0).then(pl.lit("expert")).otherwise(pl.lit("constant_velocity")).alias("agent"))
     print("\nPDMS (NAVSIM v1.1) of the expert and a constant-velocity agent, mean over scenes:")
-    print(frame.group_by("agent").agg(pl.len().alias("scenes"), *[pl.col(c).mean().round(3) for c in score.METRICS["pdms"].scores[:7]])
+    print(frame.group_by("agent").agg(pl.len().alias("scenes"), *[pl.col(c).mean().round(3) for c in PDMS.columns])
           .sort("agent", descending=True))
 
     print(vocabulary.run(vocabulary.VocabularyConfig(dataset_dir, size=config.vocabulary_size)).render())

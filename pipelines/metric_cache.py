@@ -11,25 +11,24 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from clear_data.errors import ClearDataError, NoDataError
-from clear_data.jobs import JobSummary, SceneFailure, ShardResult, failures_table, run_shards
+from clear_data.jobs import (
+    JobSummary,
+    SceneFailure,
+    ShardResult,
+    failures_table,
+    run_shards,
+)
 from clear_data.maps.api import load_map_api
-from clear_data.pdm.config import PRESETS
 from clear_data.pdm.cache.inputs import log_scene_inputs
-from clear_data.pdm.cache.metric_cache import build_metric_cache, caches_to_table
-from clear_data.pdm.cache.metric_cache_v2 import build_metric_cache_v2, caches_v2_to_table
+from clear_data.pdm.cache.table import caches_to_table
+from clear_data.pdm.versions import metric_version
 from clear_data.tables import Dataset
-
-# metric version → (builder, rows → table, table name); v1 and v2 caches coexist, named by version
-BUILDERS = {
-    "navsim_v1": (build_metric_cache, caches_to_table, "metric_cache_v1"),
-    "navsim_v2": (build_metric_cache_v2, caches_v2_to_table, "metric_cache_v2"),
-}
 
 
 @dataclass(frozen=True)
 class MetricCacheConfig:
     dataset: Path
-    version: str = "navsim_v1"
+    version: str = "pdms"
     workers: int = 1
     logs: frozenset[str] | None = None  # only these log shards (None = all)
     progress: bool = True
@@ -45,22 +44,21 @@ def log_shards(dataset: Dataset) -> dict[str, str]:
 
 
 def stage_name(version: str) -> str:
-    return f"metric_cache_{version}"
+    return metric_version(version).cache_table
 
 
 def cache_log(shard: str, dataset: Dataset, split: str, version: str) -> ShardResult:
-    build, to_table, table = BUILDERS[version]
-    stage = stage_name(version)
+    metric = metric_version(version)
+    table = stage = metric.cache_table
     if dataset.done_record(stage, shard) is not None:
         return ShardResult(shard, "skipped")
-    config = PRESETS[version]
     caches, failures = [], []
     for scene in log_scene_inputs(dataset, split, shard):
         try:
-            caches.append(build(scene, load_map_api(dataset, scene.map_location), config)[0])
+            caches.append(metric.build_cache(scene, load_map_api(dataset, scene.map_location))[0])
         except ClearDataError as exc:
             failures.append(SceneFailure(scene.token, exc))
-    files = [dataset.write_shard(table, to_table(caches), shard, {"split": split})] if caches else []
+    files = [dataset.write_shard(table, caches_to_table(caches, table), shard, {"split": split})] if caches else []
     files.append(dataset.write_shard("failures", failures_table(shard, failures), shard, {"stage": stage}))
     dataset.mark_done(stage, shard, files)
     return ShardResult(shard, "done", rows={table: len(caches), "failures": len(failures)})
@@ -71,8 +69,7 @@ def _dispatch(shard, root, splits, version):
 
 
 def run(config: MetricCacheConfig) -> JobSummary:
-    if config.version not in BUILDERS:
-        raise NoDataError(f"unknown metric version {config.version!r}; have {sorted(BUILDERS)}")
+    metric_version(config.version)  # a named error for an unknown version
     dataset = Dataset(config.dataset)
     splits = log_shards(dataset)
     if not splits:

@@ -17,8 +17,15 @@ import pyarrow as pa
 
 from clear_data.errors import NoDataError, ShapeError
 from clear_data.tables import Dataset
-from clear_data.trajectory.experts import list_array_to_numpy, read_expert_futures
-from clear_data.trajectory.pca import DEFAULT_HEADING_SCALE_M, PcaBasis, ReconstructionErrors, fit_pca, reconstruction_errors
+from clear_data.tables.codecs import list_array_to_numpy
+from clear_data.trajectory.experts import read_expert_futures
+from clear_data.trajectory.pca import (
+    DEFAULT_HEADING_SCALE_M,
+    PcaBasis,
+    ReconstructionErrors,
+    fit_pca,
+    reconstruction_errors,
+)
 
 TABLE = "pca_basis"
 SHARD = "basis"

@@ -27,16 +27,34 @@ from typing import Any
 import numpy as np
 
 from clear_data.errors import ClearDataError, ConfigError, NoDataError, SceneError
-from clear_data.jobs import BACKENDS, JobSummary, SceneFailure, ShardResult, failures_table, run_shards
-from clear_data.pools.generator import Generator, GeneratorScene, build_generator, generator_spec
+from clear_data.jobs import (
+    BACKENDS,
+    JobSummary,
+    SceneFailure,
+    ShardResult,
+    failures_table,
+    run_shards,
+)
+from clear_data.pdm.cache.table import caches_from_table
+from clear_data.pdm.versions import MetricVersion
+from clear_data.pools.generator import (
+    Generator,
+    GeneratorScene,
+    build_generator,
+    generator_spec,
+)
 from clear_data.pools.labels import KOptRule
-from clear_data.pools.metrics import METRIC_CHOICES, PoolMetric, pool_metrics
+from clear_data.pools.metrics import pool_versions
 from clear_data.pools.pool import build_pool
 from clear_data.pools.schemes import SchemeGrid
-from clear_data.pools.tables import candidates_table, labels_table, rule_label, schemes_table
+from clear_data.pools.tables import (
+    candidates_table,
+    labels_table,
+    rule_label,
+    schemes_table,
+)
 from clear_data.positives.table import load_positives
 from clear_data.tables import Dataset, load_schema
-from pipelines.metric_cache import stage_name
 
 STAGE = "pools"
 TABLES = ("candidates", "schemes", "labels")
@@ -91,9 +109,8 @@ class PoolsConfig:
     figure_scenes: int = 4
 
     def __post_init__(self) -> None:
-        if self.metrics not in METRIC_CHOICES:
-            raise ConfigError(f"metrics must be one of {sorted(METRIC_CHOICES)}, got {self.metrics!r}")
-        if self.label_metric and self.label_metric not in METRIC_CHOICES[self.metrics]:
+        pool_versions(self.metrics)  # a named error for an unknown choice
+        if self.label_metric and self.label_metric not in self.computed:
             raise ConfigError(f"label_metric {self.label_metric!r} is not computed with --metrics {self.metrics}")
         if self.backend not in BACKENDS:
             raise ConfigError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
@@ -102,7 +119,7 @@ class PoolsConfig:
 
     @property
     def computed(self) -> tuple[str, ...]:
-        return METRIC_CHOICES[self.metrics]
+        return tuple(v.name for v in pool_versions(self.metrics))
 
     @property
     def labelled_by(self) -> str:
@@ -208,11 +225,11 @@ def _remove_parts(dataset: Dataset, split: str, log: str) -> None:
                     path.unlink()
 
 
-def _read_caches(dataset: Dataset, metric: PoolMetric, split: str, log: str):
+def _read_caches(dataset: Dataset, metric: MetricVersion, split: str, log: str):
     """The log's metric-cache table (arrow) and token → row, or a named error if the stage has not run."""
-    if dataset.done_record(stage_name(metric.cache_version), log) is None:
+    if dataset.done_record(metric.cache_table, log) is None:
         raise NoDataError(f"log {log}: {metric.cache_table} not complete; run "
-                          f"`clear-data metric-cache --version {metric.cache_version}` first")
+                          f"`clear-data metric-cache --version {metric.name}` first")
     path = dataset.shard_path(metric.cache_table, log, {"split": split})
     if not path.is_file():  # every scene of the log failed caching
         return None, {}
@@ -231,7 +248,7 @@ def _exit_hook() -> None:
 def pool_log(shard: str, dataset: Dataset, split: str, tokens: tuple[str, ...], plan: PoolPlan) -> ShardResult:
     """Pools of one log's selected scenes, written part by part, then its done marker."""
     cpu_start = time.process_time()
-    metrics = pool_metrics(plan.metrics, plan.human_filter)
+    metrics = pool_versions(plan.metrics)
     positives = load_positives(dataset, split, shard)
     caches = {m.name: _read_caches(dataset, m, split, shard) for m in metrics}
     _remove_parts(dataset, split, shard)
@@ -242,7 +259,7 @@ def pool_log(shard: str, dataset: Dataset, split: str, tokens: tuple[str, ...], 
         for m in metrics:
             table, index = caches[m.name]
             rows = [index[t] for t in chunk if t in index]
-            records[m.name] = {c.scene_token: c for c in m.read_caches(table.take(rows))} if rows else {}
+            records[m.name] = {c.scene_token: c for c in caches_from_table(table.take(rows))} if rows else {}
         pools = []
         for token in chunk:
             try:
@@ -266,17 +283,17 @@ def pool_log(shard: str, dataset: Dataset, split: str, tokens: tuple[str, ...], 
                                                         "cpu_s": time.process_time() - cpu_start})
 
 
-def _pool_scene(token: str, positives: dict, records: dict, metrics: tuple[PoolMetric, ...], plan: PoolPlan):
+def _pool_scene(token: str, positives: dict, records: dict, metrics: tuple[MetricVersion, ...], plan: PoolPlan):
     caches = {}
     for m in metrics:
         if token not in records[m.name]:
-            raise SceneError(token, f"no {m.cache_table} row (see failures, stage {stage_name(m.cache_version)})")
+            raise SceneError(token, f"no {m.cache_table} row (see failures, stage {m.cache_table})")
         caches[m.name] = records[m.name][token]
     if token not in positives:
         raise SceneError(token, "no positive set (see failures, stage positives)")
     p = positives[token]
     scene = GeneratorScene(token, p.expert, p.poses)
-    return build_pool(scene, plan.generator, plan.grid, plan.seed, metrics, caches, plan.rule)
+    return build_pool(scene, plan.generator, plan.grid, plan.seed, metrics, caches, plan.rule, plan.human_filter)
 
 
 def _dispatch(shard, root, selection, plan):
@@ -302,7 +319,6 @@ def _load_basis(dataset: Dataset):
 
 
 def make_plan(config: PoolsConfig, dataset: Dataset) -> PoolPlan:
-    pool_metrics(config.metrics, config.human_filter)  # fails early if a metric is unavailable
     spec = generator_spec(config.generator)
     generator = build_generator(config.generator, load_resources(dataset, spec.needs), config.generator_params)
     fingerprint = {
@@ -349,8 +365,8 @@ def draw_figures(dataset: Dataset, out: Path, scenes: int = 4) -> list[Path]:
     import pyarrow.dataset as pds
 
     from clear_data.pools.figures import BevScene, SchemeSummary, draw_bev, draw_summary
+    from clear_data.tables.codecs import list_array_to_numpy
     from clear_data.tables.sql import connect
-    from clear_data.trajectory.experts import list_array_to_numpy
 
     con = connect(dataset)
     metric = con.execute("SELECT label_metric FROM labels LIMIT 1").fetchall()[0][0]
@@ -378,16 +394,10 @@ def _figure_cache(dataset: Dataset, split: str, log: str, token: str):
     """The scene's v1 metric cache (map and agents), or the v2 one's core when only v2 exists."""
     import pyarrow.compute as pc
 
-    from clear_data.pdm.cache.metric_cache import caches_from_table
-
-    for table, core in (("metric_cache_v1", False), ("metric_cache_v2", True)):
+    for table in ("metric_cache_v1", "metric_cache_v2"):
         if dataset.shard_path(table, log, {"split": split}).is_file():
             rows = dataset.read_shard(table, log, {"split": split})
             rows = rows.filter(pc.equal(rows.column("scene_token"), token))
             if rows.num_rows:
-                if core:
-                    from clear_data.pdm.cache.metric_cache_v2 import caches_v2_from_table
-
-                    return caches_v2_from_table(rows)[0].core
                 return caches_from_table(rows)[0]
     raise NoDataError(f"scene {token}: no metric cache row to draw its map from")

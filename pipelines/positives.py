@@ -17,19 +17,36 @@ import numpy as np
 import pyarrow.compute as pc
 
 from clear_data.errors import ClearDataError, NoDataError, SceneError
-from clear_data.jobs import JobSummary, SceneFailure, ShardResult, failures_table, run_shards
-from clear_data.pdm.config import NAVSIM_V1
-from clear_data.pdm.scoring.evaluate import scoring_context
-from clear_data.pdm.cache.metric_cache import caches_from_table
+from clear_data.jobs import (
+    JobSummary,
+    SceneFailure,
+    ShardResult,
+    failures_table,
+    run_shards,
+)
+from clear_data.pdm.cache.table import caches_from_table
+from clear_data.pdm.scoring.batch import scoring_context
+from clear_data.pdm.versions import PDMS
 from clear_data.positives.config import AdmissionThresholds, SelectionConfig
-from clear_data.positives.inputs import choose_vocabulary_size, read_log_experts, read_vocabulary, vocabulary_digest
+from clear_data.positives.inputs import (
+    choose_vocabulary_size,
+    read_log_experts,
+    read_vocabulary,
+    vocabulary_digest,
+)
 from clear_data.positives.select import select_positives
-from clear_data.positives.table import SETS_TABLE, STAGE, TABLE, load_positives, positive_sets_table, positives_table
+from clear_data.positives.table import (
+    SETS_TABLE,
+    STAGE,
+    TABLE,
+    load_positives,
+    positive_sets_table,
+    positives_table,
+)
 from clear_data.tables import Dataset
-from pipelines.metric_cache import log_shards, stage_name
+from pipelines.metric_cache import log_shards
 
-CACHE_VERSION = "navsim_v1"
-CACHE_TABLE = "metric_cache_v1"
+CACHE_TABLE = PDMS.cache_table
 
 __all__ = ["PositivesConfig", "PositivesSummary", "load_positives", "positives_log", "run"]
 
@@ -80,7 +97,7 @@ class PositivesSummary:
 
 def _fingerprint(vocab_size: int, digest: str, selection: SelectionConfig) -> dict:
     return {"vocabulary_size": vocab_size, "vocabulary_sha256": digest, "max_positives": selection.max_positives,
-            "seed": selection.seed, "thresholds": asdict(selection.thresholds), "metric": NAVSIM_V1.version}
+            "seed": selection.seed, "thresholds": asdict(selection.thresholds), "metric": PDMS.name}
 
 
 def _complete(dataset: Dataset, shard: str, fingerprint: dict) -> bool:
@@ -94,7 +111,7 @@ def positives_log(shard: str, dataset: Dataset, split: str, vocab_size: int, sel
     fingerprint = _fingerprint(vocab_size, vocabulary_digest(vocabulary), selection)
     if _complete(dataset, shard, fingerprint):
         return ShardResult(shard, "skipped")
-    cache_done = dataset.done_record(stage_name(CACHE_VERSION), shard)
+    cache_done = dataset.done_record(CACHE_TABLE, shard)
     if cache_done is None:
         raise NoDataError(f"log {shard}: metric cache not complete; run `clear-data metric-cache` first")
     start = time.perf_counter()
@@ -105,11 +122,11 @@ def positives_log(shard: str, dataset: Dataset, split: str, vocab_size: int, sel
     for token in sorted(experts):  # per scene: one batched scoring call of K + 1 trajectories
         cache = caches.get(token)
         if cache is None:
-            failures.append(SceneFailure(token, SceneError(token, f"no {CACHE_TABLE} row (see failures, stage {stage_name(CACHE_VERSION)})")))
+            failures.append(SceneFailure(token, SceneError(token, f"no {CACHE_TABLE} row (see failures, stage {CACHE_TABLE})")))
             continue
         poses, maneuver = experts[token]
         try:
-            sets.append(select_positives(cache, vocabulary, poses, maneuver, selection, NAVSIM_V1, scoring_context(cache)))
+            sets.append(select_positives(cache, vocabulary, poses, maneuver, selection, PDMS, scoring_context(cache)))
         except ClearDataError as exc:  # e.g. a non-finite expert future: recorded, the log goes on
             failures.append(SceneFailure(token, exc))
     files = [dataset.write_shard(TABLE, positives_table(sets), shard, {"split": split}),

@@ -15,7 +15,11 @@ import pyarrow as pa
 
 from clear_data.tables import Dataset
 from clear_data.trajectory.experts import read_expert_futures
-from clear_data.trajectory.maneuvers import ManeuverConfig, classify_maneuvers, maneuver_names
+from clear_data.trajectory.maneuvers import (
+    ManeuverConfig,
+    classify_maneuvers,
+    maneuver_names,
+)
 from clear_data.trajectory.vocabulary import KMeansConfig, Vocabulary, build_vocabulary
 
 TABLE = "vocabulary"

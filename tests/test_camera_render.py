@@ -10,16 +10,26 @@ import pytest
 import shapely
 from PIL import Image
 
+from clear_data.errors import ConfigError
 from clear_data.synth.bystanders import walk_lines
 from clear_data.synth.lanenet import build_lanenet
 from clear_data.synth.log_writer import INTRINSIC, build_frames
 from clear_data.synth.maps import build_map
 from clear_data.synth.params import LOCATIONS, SynthParams
-from clear_data.synth.render import (NATIVE_SIZE, render_arrays, render_frame, scaled_intrinsic, with_image_size,
-                                     write_log_images)
-from clear_data.synth.render import palette
+from clear_data.synth.render import (
+    NATIVE_SIZE,
+    palette,
+    render_arrays,
+    render_frame,
+    scaled_intrinsic,
+    with_image_size,
+    write_log_images,
+)
+from clear_data.synth.render.background import _CACHE as background_cache
 from clear_data.synth.render.camera import NEAR, image_intrinsic, quaternion_matrix
 from clear_data.synth.render.clip import clip_polygon
+from clear_data.synth.render.scene import _CACHE as scene_cache
+from clear_data.synth.render.signals import LAMPS, build_signals, lamp_colours
 from clear_data.synth.render.solids import box_corners
 from clear_data.synth.world import simulate_log
 
@@ -203,6 +213,11 @@ def test_same_inputs_give_identical_jpegs(world, tmp_path):
     with Image.open(a[0]) as im:
         assert im.format == "JPEG" and im.size == SMALL
     assert not list((tmp_path / "a").rglob("*.tmp"))
+    # caches (per-map scene, per-camera background) change nothing: a cold start gives the same bytes
+    background_cache.clear()
+    scene_cache.clear()
+    c = write_log_images(frames[:1], m, tmp_path / "c", cameras=("CAM_F0",), size=SMALL)
+    assert c[0].read_bytes() == a[0].read_bytes()
     # frames still carrying the native intrinsic render the same image
     native = np.asarray(render_frame(logs[0][0], m, "CAM_L0", SMALL))
     assert np.array_equal(native, np.asarray(render_frame(frames[0], m, "CAM_L0", SMALL)))
@@ -238,6 +253,24 @@ def test_clip_polygon_keeps_what_is_in_front():
     assert shapely.Polygon(kept[:, [0, 2]]).area == pytest.approx(3 * (1 - NEAR) + 1 * 2)
 
 
+# --- traffic lights -------------------------------------------------------------------------------------------
+
+def test_lamps_follow_the_logged_status(world):
+    m, _ = world
+    props = build_signals(m)
+    heads_per_connector = np.unique(props.lamp_connector, return_counts=True)[1]
+    assert (heads_per_connector == len(LAMPS)).all()  # one head of three lamps per lane connector
+    assert set(props.lamp_connector.tolist()) == {c.fid for c in m.connectors}
+    red_fid, green_fid = int(props.lamp_connector[0]), int(props.lamp_connector[3])
+    colours = lamp_colours(props, [(red_fid, True), (green_fid, False)])
+    lit = {tuple(v) for v in palette.LAMP_LIT.values()}
+    for k, name in enumerate(LAMPS):
+        assert tuple(colours[k]) == (palette.LAMP_LIT["red"] if name == "red" else palette.LAMP_DARK[name])
+        assert tuple(colours[3 + k]) == (palette.LAMP_LIT["green"] if name == "green" else palette.LAMP_DARK[name])
+    assert not any(tuple(c) in lit for c in colours[6:])  # connectors the frame does not list stay dark
+    assert not any(tuple(c) == palette.LAMP_LIT["amber"] for c in colours)  # amber is never lit
+
+
 # --- intrinsics ------------------------------------------------------------------------------------------------
 
 def test_scaled_intrinsic_describes_the_smaller_image():
@@ -251,5 +284,5 @@ def test_scaled_intrinsic_describes_the_smaller_image():
     uv_native = (INTRINSIC @ p)[:2] / p[2]
     uv_small = (k @ p)[:2] / p[2]
     assert np.allclose(uv_small, uv_native * [480 / 1920, 270 / 1080])
-    with pytest.raises(ValueError):
+    with pytest.raises(ConfigError):
         scaled_intrinsic((0, 10))

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from pipelines.cli import main as cli
 from clear_data.tables import Dataset
+from pipelines.cli import main as cli
 
 
 def test_demo_runs_every_stage(tmp_path, capsys):

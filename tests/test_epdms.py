@@ -14,9 +14,15 @@ import pyarrow.parquet as pq
 import pytest
 
 from clear_data.maps.api import load_map_api
-from clear_data.pdm.scoring.evaluate_v2 import previous_frame, score_candidates_v2, scoring_context_v2, with_extended_comfort
 from clear_data.pdm.cache.inputs import log_scene_inputs
-from clear_data.pdm.cache.metric_cache_v2 import build_metric_cache_v2, caches_v2_from_table, caches_v2_to_table
+from clear_data.pdm.cache.table import caches_from_table, caches_to_table
+from clear_data.pdm.scoring.batch import scoring_context
+from clear_data.pdm.scoring.evaluate import (
+    previous_frame,
+    score_candidates,
+    with_extended_comfort,
+)
+from clear_data.pdm.versions import EPDMS
 
 SPLIT = "synthetic"
 EXACT = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc")
@@ -36,7 +42,7 @@ def caches(set_a_dataset, official):
     out = {}
     for log in sorted({r["log_name"] for r in closed.values()}):
         for scene in log_scene_inputs(set_a_dataset, SPLIT, log, set(closed)):
-            out[scene.token] = build_metric_cache_v2(scene, load_map_api(set_a_dataset, scene.map_location))
+            out[scene.token] = EPDMS.build_cache(scene, load_map_api(set_a_dataset, scene.map_location))
     return out
 
 
@@ -49,14 +55,14 @@ def scored(caches, official):
         exp = expected[expected.scene_token == token].sort_values("candidate_id").reset_index(drop=True)
         rows = candidates[candidates.scene_token == token].set_index("candidate_id").loc[exp.candidate_id]
         poses = np.stack([np.stack(p) for p in rows.poses])
-        context = scoring_context_v2(cache, index)
-        out[token] = (exp, poses, score_candidates_v2(cache, poses, context=context),
-                      score_candidates_v2(cache, poses, human_filter=False, context=context))
+        context = scoring_context(cache, index)
+        out[token] = (exp, poses, score_candidates(EPDMS, cache, poses, context=context),
+                      score_candidates(EPDMS, cache, poses, human_filter=False, context=context))
     return out
 
 
 def _gather(scored, name, column, which=2):
-    mine = np.concatenate([getattr(v[which], name) for v in scored.values()])
+    mine = np.concatenate([v[which][name] for v in scored.values()])
     theirs = np.concatenate([v[0][column].to_numpy() for v in scored.values()])
     return mine, theirs
 
@@ -72,12 +78,12 @@ def test_metric_cache_matches_the_official_one(caches, official):
         assert cache.scene_type == want["scene_type"] == 0
         assert cache.observation.num_steps == want["n_observation_maps"] == 41
         assert np.abs(cache.human_poses - np.asarray(want["human_trajectory"])).max() <= 1e-9, token  # ulps of inv()
-        assert cache.past_time_us.tolist() == want["past_human_time_us"]
-        assert np.array_equal(cache.past_states[:, :3], np.asarray(want["past_human_rear_axle"]))
+        assert cache.past.time_us.tolist() == want["past_human_time_us"]
+        assert np.array_equal(cache.past.states[:, :3], np.asarray(want["past_human_rear_axle"]))
         obs = cache.observation
         per_step = [sorted(obs.red_light_tokens[obs.red_light_present[t]].tolist()) for t in range(41)]
         assert per_step == [sorted(s) for s in want["red_light_tokens_per_t"]], token
-        assert np.abs(cache.core.pdm_closed_poses - np.asarray(want["pdm_closed_rear_axle"])).max() <= 1e-9, token
+        assert np.abs(cache.pdm_closed_poses - np.asarray(want["pdm_closed_rear_axle"])).max() <= 1e-9, token
 
 
 def test_red_lights_turn_on_after_t0_in_the_logged_future(caches):
@@ -115,7 +121,7 @@ def test_the_human_filter_fires_where_the_expert_fails(scored):
         assert with_filter.human_filter_applied and not without.human_filter_applied
     exp, _, with_filter, without = scored["f7b49fc99acbe8f8"]
     assert with_filter.human_failed == ("ttc", "lk")
-    assert (without.ttc == 0).sum() > 0 and (with_filter.ttc == 1).all() and (with_filter.lk == 1).all()
+    assert (without["ttc"] == 0).sum() > 0 and (with_filter["ttc"] == 1).all() and (with_filter["lk"] == 1).all()
 
 
 def test_provenance_matches_the_official_diagnostics(scored):
@@ -123,10 +129,10 @@ def test_provenance_matches_the_official_diagnostics(scored):
         mine, official = _gather(scored, which, column)
         assert np.array_equal(mine, np.where(np.isfinite(official), official, -1)), which
     for _, _, s, raw in scored.values():
-        assert np.array_equal(s.red_light_step >= 0, raw.tlc == 0)
-        assert np.array_equal(s.red_light_token != "", raw.tlc == 0)
-        assert np.array_equal(s.off_road_step >= 0, raw.dac == 0)
-        assert np.all(s.ttc_step <= 31)
+        assert np.array_equal(s["red_light_step"] >= 0, raw["tlc"] == 0)
+        assert np.array_equal(s["red_light_token"] != "", raw["tlc"] == 0)
+        assert np.array_equal(s["off_road_step"] >= 0, raw["dac"] == 0)
+        assert np.all(s["ttc_step"] <= 31)
 
 
 def test_extended_comfort_with_same_id_pairs(scored, caches, set_a_dataset):
@@ -143,14 +149,14 @@ def test_extended_comfort_with_same_id_pairs(scored, caches, set_a_dataset):
         prev_exp, _, prev_scores, _ = scored[pairs[token]]
         previous = previous_frame(prev_scores, prev_exp.candidate_id.to_numpy(), exp.candidate_id.to_numpy())
         assert np.isnan(previous.states).all(axis=(1, 2)).sum() == len(exp) - np.isfinite(exp.ec).sum()
-        paired = with_extended_comfort(s, previous)
-        assert np.array_equal(paired.ec, exp.ec.to_numpy(), equal_nan=True), token
-        np.testing.assert_allclose(paired.epdms, exp.epdms.to_numpy(), rtol=0, atol=1e-6)
-        n_ec += int(np.isfinite(paired.ec).sum())
+        paired = with_extended_comfort(EPDMS, s, previous)
+        assert np.array_equal(paired["ec"], exp.ec.to_numpy(), equal_nan=True), token
+        np.testing.assert_allclose(paired["epdms"], exp.epdms.to_numpy(), rtol=0, atol=1e-6)
+        n_ec += int(np.isfinite(paired["ec"]).sum())
         # the same through score_candidates_v2(previous=...)
         cache, index = caches[token]
-        again = score_candidates_v2(cache, poses, previous=previous, context=scoring_context_v2(cache, index))
-        assert again.ec.tobytes() == paired.ec.tobytes() and again.epdms.tobytes() == paired.epdms.tobytes()
+        again = score_candidates(EPDMS, cache, poses, previous=previous, context=scoring_context(cache, index))
+        assert again["ec"].tobytes() == paired["ec"].tobytes() and again["epdms"].tobytes() == paired["epdms"].tobytes()
     assert n_ec == 302
 
 
@@ -159,11 +165,12 @@ def test_metric_cache_table_round_trip_scores_identically(caches, scored, set_a_
 
     tokens = ["f7b49fc99acbe8f8", "cbde2a0e65993ae3"]
     dataset = Dataset(tmp_path)
-    dataset.write_shard("metric_cache_v2", caches_v2_to_table([caches[t][0] for t in tokens]), "log", {"split": SPLIT})
-    back = caches_v2_from_table(dataset.read_shard("metric_cache_v2", "log", {"split": SPLIT}))
+    dataset.write_shard("metric_cache_v2", caches_to_table([caches[t][0] for t in tokens], "metric_cache_v2"), "log", {"split": SPLIT})
+    back = caches_from_table(dataset.read_shard("metric_cache_v2", "log", {"split": SPLIT}))
     for token, cache in zip(tokens, back):
         _, poses, s, _ = scored[token]
-        again = score_candidates_v2(cache, poses)
-        for name in ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "epdms", "states"):
-            assert getattr(again, name).tobytes() == getattr(s, name).tobytes(), (token, name)
+        again = score_candidates(EPDMS, cache, poses)
+        for name in ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "epdms"):
+            assert again[name].tobytes() == s[name].tobytes(), (token, name)
+        assert again.states.tobytes() == s.states.tobytes()
         assert again.human_failed == s.human_failed

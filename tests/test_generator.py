@@ -9,9 +9,21 @@ import numpy as np
 import pytest
 
 from clear_data.errors import ConfigError, ShapeError
-from clear_data.pools import (DriftPcaConfig, DriftPcaGenerator, GeneratorScene, SchemeGrid, build_generator,
-                              scheme_geometry, scheme_seed)
-from clear_data.pools.generator import GENERATORS, Generated, GeneratorSpec, register_generator
+from clear_data.pools import (
+    DriftPcaConfig,
+    DriftPcaGenerator,
+    GeneratorScene,
+    SchemeGrid,
+    build_generator,
+    scheme_geometry,
+    scheme_seed,
+)
+from clear_data.pools.generator import (
+    GENERATORS,
+    Generated,
+    GeneratorSpec,
+    register_generator,
+)
 from clear_data.pools.schemes import Scheme
 from clear_data.trajectory.kinematic import sample_trajectories
 from clear_data.trajectory.pca import decode, encode, fit_pca

@@ -11,12 +11,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from pipelines.cli import main as cli
 from clear_data.errors import SchemaError
 from clear_data.geometry import absolute_to_relative, yaw_from_quaternion
 from clear_data.navsim.log import load_pickle, read_log
 from clear_data.navsim.scenes import SceneFilter, cut_scenes
 from clear_data.tables import Dataset
+from pipelines.cli import main as cli
 from pipelines.ingest import IngestConfig, run
 
 

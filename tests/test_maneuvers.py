@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 
 from clear_data.errors import ShapeError
-from clear_data.trajectory.maneuvers import (MANEUVER_NAMES, Maneuver, ManeuverConfig, classify_maneuvers,
-                                             maneuver_features, maneuver_names)
+from clear_data.trajectory.maneuvers import (
+    MANEUVER_NAMES,
+    Maneuver,
+    ManeuverConfig,
+    classify_maneuvers,
+    maneuver_features,
+    maneuver_names,
+)
 
 T = np.arange(1, 9) * 0.5  # (8,) s
 

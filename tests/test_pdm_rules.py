@@ -10,6 +10,8 @@ States are written directly (the scorer takes simulated states), 41 steps at 0.1
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import shapely
@@ -17,10 +19,18 @@ import shapely.affinity
 
 from clear_data.errors import ConfigError, ShapeError
 from clear_data.pdm import config
-from clear_data.pdm.spatial.drivable import index_drivable_map, is_in_layer, points_in_polygons
-from clear_data.pdm.spatial.path import PDMPath
 from clear_data.pdm.records import DrivableMap, Observation
-from clear_data.pdm.scoring.scorer import ScoringContext, aggregate_pdms, ep_paired, ep_pool, proposal_metrics, score_proposals
+from clear_data.pdm.scoring.aggregate import ep_v1
+from clear_data.pdm.scoring.batch import ScoringContext, build_batch
+from clear_data.pdm.scoring.evaluate import pool_scores, proposal_scores
+from clear_data.pdm.scoring.metrics.progress import ego_progress
+from clear_data.pdm.spatial.drivable import (
+    index_drivable_map,
+    is_in_layer,
+    points_in_polygons,
+)
+from clear_data.pdm.spatial.path import PDMPath
+from clear_data.pdm.versions import PDMS, metric_version
 
 T_STATES, T_OBS = 41, 51
 EGO_LANE_Y = -1.75
@@ -74,8 +84,18 @@ def states(x0=20.0, y0=EGO_LANE_Y, v=10.0, heading=0.0, ax=0.0, yaw_rate=0.0, dy
     return s
 
 
-def metrics(objects, *proposals):
-    return proposal_metrics(np.concatenate(proposals), context(objects))
+def metrics(objects, *proposals) -> SimpleNamespace:
+    """v1.1 sub-scores of the proposals, with each first failure's step (and NC's token)."""
+    batch = build_batch(np.concatenate(proposals), context(objects))
+    r = proposal_scores(PDMS, batch)
+    return SimpleNamespace(**{name: r[name].value for name in r}, collision_token=r["nc"].token,
+                           collision_time_idx=r["nc"].step, ttc_time_idx=r["ttc"].step, off_road_time_idx=r["dac"].step,
+                           progress_raw=ego_progress(batch))
+
+
+def pooled(proposals, ctx) -> SimpleNamespace:
+    """Scores of proposals scored together, EP over the pool (PDM-Closed's own ranking)."""
+    return SimpleNamespace(**pool_scores(PDMS, proposals, ctx))
 
 
 # --- no at-fault collisions ---------------------------------------------------------------------
@@ -181,37 +201,37 @@ def test_comfort_thresholds(kwargs, expected):
 
 def test_ep_below_the_5m_threshold_is_one_for_valid_proposals():
     progress = np.array([1.0, 2.0, 3.0])
-    assert ep_pool(progress, np.array([1.0, 1.0, 0.0])).tolist() == [1.0, 1.0, 0.0]
+    assert ep_v1(progress, np.array([1.0, 1.0, 0.0])).tolist() == [1.0, 1.0, 0.0]
     m = metrics([], states(v=0.5), states(v=0.5, dy=-1.0))  # 2 m each; the second leaves the road
-    s = score_proposals(np.concatenate([states(v=0.5), states(v=0.5, dy=-1.0)]), context())
+    s = pooled(np.concatenate([states(v=0.5), states(v=0.5, dy=-1.0)]), context())
     assert m.progress_raw[0] == pytest.approx(2.0) and s.ep.tolist() == [1.0, 0.0]
 
 
 def test_pool_and_paired_normalisation_differ():
     progress, valid = np.array([10.0, 20.0, 40.0]), np.ones(3)
-    assert ep_pool(progress, valid).tolist() == [0.25, 0.5, 1.0]
-    assert ep_paired(progress, valid, 30.0).tolist() == [10 / 30, 20 / 30, 1.0]
-    assert ep_paired(progress, np.array([1.0, 0.5, 1.0]), 30.0).tolist() == [10 / 30, 10 / 30, 1.0]  # NC 0.5 halves
-    assert ep_paired(np.array([3.0]), np.ones(1), 4.0).tolist() == [1.0]  # both ≤ 5 m
+    assert ep_v1(progress, valid).tolist() == [0.25, 0.5, 1.0]
+    assert ep_v1(progress, valid, 30.0).tolist() == [10 / 30, 20 / 30, 1.0]
+    assert ep_v1(progress, np.array([1.0, 0.5, 1.0]), 30.0).tolist() == [10 / 30, 10 / 30, 1.0]  # NC 0.5 halves
+    assert ep_v1(np.array([3.0]), np.ones(1), 4.0).tolist() == [1.0]  # both ≤ 5 m
 
 
 def test_pdms_formula():
     m = metrics([], states(v=10.0))
-    pdms = aggregate_pdms(m, np.array([0.5]))
+    pdms = PDMS.aggregate({**vars(m), "ep": np.array([0.5])})
     assert pdms[0] == pytest.approx((5 * 0.5 + 5 * 1 + 2 * 1) / 12)
-    s = score_proposals(np.concatenate([states(v=10.0), states(v=5.0)]), context())
+    s = pooled(np.concatenate([states(v=10.0), states(v=5.0)]), context())
     assert s.ep.tolist() == pytest.approx([1.0, 0.5], abs=1e-9) and s.pdms[0] == 1.0
 
 
 def test_bad_inputs_raise_named_errors():
     with pytest.raises(ShapeError):
-        score_proposals(np.zeros((2, 40, 11)), context())
+        build_batch(np.zeros((2, 40, 11)), context())
     bad = states()
     bad[0, 5, config.X] = np.nan
     with pytest.raises(ShapeError):
-        score_proposals(bad, context())
+        build_batch(bad, context())
     with pytest.raises(ConfigError):
-        score_proposals(states(), context(), mode="paired")
+        metric_version("pdms_v3")
 
 
 def test_point_index_with_more_than_64_polygons_equals_shapely():

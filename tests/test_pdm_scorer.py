@@ -8,6 +8,8 @@ evaluation pairs [PDM-Closed, candidate].
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -15,12 +17,20 @@ import shapely
 
 from clear_data.geometry import ego_center_pose
 from clear_data.maps.api import load_map_api
-from clear_data.pdm.spatial.drivable import build_drivable_map, index_drivable_map, points_in_polygons
 from clear_data.pdm.cache.inputs import log_scene_inputs
-from clear_data.pdm.scoring.metrics.comfort import comfort_checks
 from clear_data.pdm.cache.observation import gt_observation
+from clear_data.pdm.scoring.aggregate import ep_v1, multiplicative_product
+from clear_data.pdm.scoring.batch import ScoringContext, build_batch
+from clear_data.pdm.scoring.evaluate import proposal_scores
+from clear_data.pdm.scoring.metrics.comfort import comfort_checks
+from clear_data.pdm.scoring.metrics.progress import ego_progress
+from clear_data.pdm.spatial.drivable import (
+    build_drivable_map,
+    index_drivable_map,
+    points_in_polygons,
+)
 from clear_data.pdm.spatial.path import PDMPath
-from clear_data.pdm.scoring.scorer import ScoringContext, score_proposals
+from clear_data.pdm.versions import PDMS
 
 SPLIT = "synthetic"
 
@@ -56,17 +66,28 @@ def conformance(set_a, set_a_dataset):
     return out
 
 
+def paired(states, context, reference_masked) -> SimpleNamespace:
+    """v1.1 scores of simulated states, EP paired with a reference of masked progress ``reference_masked`` (N,)."""
+    batch = build_batch(states, context)
+    r = proposal_scores(PDMS, batch)
+    values = {name: result.value for name, result in r.items()}
+    progress = ego_progress(batch)
+    values["ep"] = ep_v1(progress, multiplicative_product(values, PDMS.multiplicative), reference_masked)
+    return SimpleNamespace(**values, pdms=PDMS.aggregate(values), progress_raw=progress, collision_token=r["nc"].token,
+                           collision_time_idx=r["nc"].step, ttc_time_idx=r["ttc"].step, off_road_time_idx=r["dac"].step)
+
+
 @pytest.fixture(scope="module")
 def scored(conformance):
     results = []
     for token, context, _, states, exp in conformance:
         reference = exp["progress_raw_pdm"] * exp["pdmc_nc"] * exp["pdmc_dac"]
-        results.append((token, score_proposals(states, context, mode="paired", reference_masked_progress=reference), exp))
+        results.append((token, paired(states, context, reference), exp))
     return results
 
 
 def _gather(scored, mine, theirs):
-    return (np.concatenate([getattr(r, mine) if hasattr(r, mine) else getattr(r.metrics, mine) for _, r, _ in scored]),
+    return (np.concatenate([getattr(r, mine) for _, r, _ in scored]),
             np.concatenate([e[theirs] for _, _, e in scored]))
 
 
@@ -99,8 +120,7 @@ def test_infraction_times_match(scored, mine, theirs):
 
 
 def test_provenance_is_consistent(scored):
-    for _, r, _ in scored:
-        m = r.metrics
+    for _, m, _ in scored:
         assert np.array_equal(np.isfinite(m.collision_time_idx), m.nc < 1)
         assert np.array_equal(m.collision_token != "", m.nc < 1)
         assert np.array_equal(np.isfinite(m.ttc_time_idx), m.ttc < 1)
@@ -109,8 +129,9 @@ def test_provenance_is_consistent(scored):
 
 def test_scores_are_deterministic(conformance):
     token, context, _, states, exp = conformance[0]
-    a = score_proposals(states, context)
-    b = score_proposals(states.copy(), context)
+    reference = exp["progress_raw_pdm"] * exp["pdmc_nc"] * exp["pdmc_dac"]
+    a = paired(states, context, reference)
+    b = paired(states.copy(), context, reference)
     for name in ("nc", "dac", "ddc", "ep", "ttc", "comfort", "pdms", "progress_raw"):
         assert getattr(a, name).tobytes() == getattr(b, name).tobytes()
 
@@ -146,7 +167,7 @@ def test_comfort_operators_agree_with_scipy(conformance):
     """The matrix form of savgol_filter gives the same six verdicts as SciPy itself on every candidate."""
     from scipy.signal import savgol_filter
 
-    from clear_data.pdm.scoring.metrics import comfort as c
+    import clear_data.pdm.scoring.metrics.comfort as c
 
     def scipy_checks(states):
         t = np.arange(states.shape[1]) * 0.1

@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 
 from clear_data.errors import ConfigError, ShapeError
-from clear_data.pools import DriftPcaConfig, KOptRule, SchemeGrid, k_opt, scheme_stats, scheme_values
+from clear_data.pools import (
+    DriftPcaConfig,
+    KOptRule,
+    SchemeGrid,
+    k_opt,
+    scheme_stats,
+    scheme_values,
+)
 from clear_data.pools.labels import SchemeStats
 from clear_data.tables import load_schema
 

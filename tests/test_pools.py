@@ -38,13 +38,13 @@ def base(world_dataset, tmp_path_factory):
     """(dataset, cached tokens, one uncached token of a cached log)."""
     from clear_data.maps.api import load_map_api
     from clear_data.pdm.cache.inputs import log_scene_inputs
-    from clear_data.pdm.cache.metric_cache import build_metric_cache, caches_to_table
-    from clear_data.pdm.cache.metric_cache_v2 import build_metric_cache_v2, caches_v2_to_table
+    from clear_data.pdm.cache.table import caches_to_table
+    from clear_data.pdm.versions import EPDMS, PDMS
     from clear_data.trajectory.kinematic import sample_trajectories
     from clear_data.trajectory.maneuvers import ManeuverConfig
     from clear_data.trajectory.vocabulary import KMeansConfig, build_vocabulary
     from pipelines import pca, positives
-    from pipelines.metric_cache import log_shards, stage_name
+    from pipelines.metric_cache import log_shards
     from pipelines.vocabulary import vocabulary_table
 
     dataset = _copy(world_dataset, tmp_path_factory.mktemp("pools"), "ds")
@@ -58,10 +58,10 @@ def base(world_dataset, tmp_path_factory):
         spare = spare or tokens[count]
         scenes = log_scene_inputs(dataset, splits[log], log, set(tokens[:count]))
         maps = {s.map_location: load_map_api(dataset, s.map_location) for s in scenes}
-        v1 = [build_metric_cache(s, maps[s.map_location])[0] for s in scenes]
-        v2 = [build_metric_cache_v2(s, maps[s.map_location])[0] for s in scenes]
-        dataset.mark_done(stage_name("navsim_v1"), log, [dataset.write_shard("metric_cache_v1", caches_to_table(v1), log, {"split": splits[log]})])
-        dataset.mark_done(stage_name("navsim_v2"), log, [dataset.write_shard("metric_cache_v2", caches_v2_to_table(v2), log, {"split": splits[log]})])
+        v1 = [PDMS.build_cache(s, maps[s.map_location])[0] for s in scenes]
+        v2 = [EPDMS.build_cache(s, maps[s.map_location])[0] for s in scenes]
+        dataset.mark_done("metric_cache_v1", log, [dataset.write_shard("metric_cache_v1", caches_to_table(v1, "metric_cache_v1"), log, {"split": splits[log]})])
+        dataset.mark_done("metric_cache_v2", log, [dataset.write_shard("metric_cache_v2", caches_to_table(v2, "metric_cache_v2"), log, {"split": splits[log]})])
         cached += tokens[:count]
     pca.run(pca.PcaConfig(dataset.root, n_components=4))
     sample = sample_trajectories(2000, seed=3)
@@ -123,9 +123,10 @@ def test_small_run_tables_counts_and_failures(small):
 
 
 def test_scores_match_a_direct_rescoring_and_labels_are_consistent(small):
+    from clear_data.pdm.cache.table import caches_from_table
     from clear_data.pdm.scoring.evaluate import score_candidates
-    from clear_data.pdm.cache.metric_cache import caches_from_table
-    from clear_data.trajectory.experts import list_array_to_numpy
+    from clear_data.pdm.versions import PDMS
+    from clear_data.tables.codecs import list_array_to_numpy
 
     dataset, cached, _, _ = small
     token = cached[0]
@@ -136,15 +137,15 @@ def test_scores_match_a_direct_rescoring_and_labels_are_consistent(small):
     caches = caches_from_table(dataset.read("metric_cache_v1"))
     cache = next(c for c in caches if c.scene_token == token)
     poses = list_array_to_numpy(cand.column("poses"), (8, 3), "poses")
-    direct = score_candidates(cache, poses)
+    direct = score_candidates(PDMS, cache, poses)
     for name in ("nc", "dac", "ep", "ttc", "comfort"):
-        np.testing.assert_array_equal(cand.column(f"pdms_{name}").to_numpy(), getattr(direct, name))
-    np.testing.assert_array_equal(cand.column("pdms").to_numpy(), direct.pdms)
+        np.testing.assert_array_equal(cand.column(f"pdms_{name}").to_numpy(), direct[name])
+    np.testing.assert_array_equal(cand.column("pdms").to_numpy(), direct["pdms"])
     scene = dataset.read("scenes", columns=["scene_token", "future_poses"]).to_pylist()
     expert = np.array(next(s["future_poses"] for s in scene if s["scene_token"] == token))
     label = next(r for r in dataset.read("labels").to_pylist() if r["scene_token"] == token)
-    assert label["expert_pdms"] == score_candidates(cache, expert[None]).pdms[0]
-    best = [max(direct.pdms[cand.column("scheme_id").to_numpy() == k]) for k in range(SMALL.num_schemes)]
+    assert label["expert_pdms"] == score_candidates(PDMS, cache, expert[None])["pdms"][0]
+    best = [max(direct["pdms"][cand.column("scheme_id").to_numpy() == k]) for k in range(SMALL.num_schemes)]
     assert label["pdms_scheme_values"] == best == label["scheme_values"]
     assert label["k_opt"] == int(k_opt(np.array(best), SMALL.scheme_arrays()[1]))
     assert label["pdms_best"] == max(best) and label["k_opt_value"] == best[label["k_opt"]]
@@ -282,7 +283,7 @@ def test_bad_scene_filter_and_malformed_tables_raise_named_errors(small):
     cand = dataset.read("candidates").slice(0, 4).drop_columns(["split"])
     import pyarrow as pa
 
-    from clear_data.navsim.records import nested
+    from clear_data.tables.codecs import nested
 
     short = cand.set_column(cand.schema.get_field_index("poses"), "poses", nested(np.zeros((4, 7, 3)), pa.float64()))
     with pytest.raises(ShapeError, match="expected length 8"):
@@ -290,9 +291,8 @@ def test_bad_scene_filter_and_malformed_tables_raise_named_errors(small):
 
 
 def test_real_grid_sql_examples_and_figures(base, tmp_path):
-    from pipelines.pools import EXAMPLE_SQL, draw_figures, run
-
     from clear_data.tables.sql import query
+    from pipelines.pools import EXAMPLE_SQL, draw_figures, run
 
     dataset, cached, _ = base
     dataset = _copy(dataset, tmp_path, "full")

@@ -15,8 +15,14 @@ import numpy as np
 import pytest
 
 from clear_data.errors import ConfigError, NoDataError, ShapeError
-from clear_data.positives import (AdmissionScores, AdmissionThresholds, ScenePositives, admission_gates,
-                                  farthest_point_sampling, mean_waypoint_distance)
+from clear_data.positives import (
+    AdmissionScores,
+    AdmissionThresholds,
+    ScenePositives,
+    admission_gates,
+    farthest_point_sampling,
+    mean_waypoint_distance,
+)
 from clear_data.tables import Dataset
 
 MOVING_SCENES, STATIONARY_SCENES = 4, 2
@@ -37,11 +43,16 @@ def base(world_dataset, tmp_path_factory):
     the slowest (stationary) log; the third log has none. Two vocabularies: K = 64 and K = 8 reversing."""
     from clear_data.maps.api import load_map_api
     from clear_data.pdm.cache.inputs import log_scene_inputs
-    from clear_data.pdm.cache.metric_cache import build_metric_cache, caches_to_table
+    from clear_data.pdm.cache.table import caches_to_table
+    from clear_data.pdm.versions import PDMS
     from clear_data.trajectory.kinematic import sample_trajectories
     from clear_data.trajectory.maneuvers import ManeuverConfig
-    from clear_data.trajectory.vocabulary import KMeansConfig, Vocabulary, build_vocabulary
-    from pipelines.metric_cache import log_shards, stage_name
+    from clear_data.trajectory.vocabulary import (
+        KMeansConfig,
+        Vocabulary,
+        build_vocabulary,
+    )
+    from pipelines.metric_cache import log_shards
     from pipelines.vocabulary import vocabulary_table
 
     dataset = _copy(world_dataset, tmp_path_factory.mktemp("positives"), "ds")
@@ -54,9 +65,9 @@ def base(world_dataset, tmp_path_factory):
     for log, count in ((moving, MOVING_SCENES), (stationary, STATIONARY_SCENES)):
         tokens = sorted(r["scene_token"] for r in scenes if r["log_name"] == log)[:count]
         inputs = log_scene_inputs(dataset, splits[log], log, set(tokens))
-        caches = [build_metric_cache(s, load_map_api(dataset, s.map_location))[0] for s in inputs]
-        files = [dataset.write_shard("metric_cache_v1", caches_to_table(caches), log, {"split": splits[log]})]
-        dataset.mark_done(stage_name("navsim_v1"), log, files)
+        caches = [PDMS.build_cache(s, load_map_api(dataset, s.map_location))[0] for s in inputs]
+        files = [dataset.write_shard("metric_cache_v1", caches_to_table(caches, "metric_cache_v1"), log, {"split": splits[log]})]
+        dataset.mark_done("metric_cache_v1", log, files)
         cached |= set(tokens)
 
     sample = sample_trajectories(2000, seed=3)
@@ -156,8 +167,9 @@ def test_scene_positives_checks_shapes():
 
 # -- the stage ----------------------------------------------------------------------------------
 def test_every_positive_is_feasible_and_matches_a_rescoring(computed):
+    from clear_data.pdm.cache.table import caches_from_table
     from clear_data.pdm.scoring.evaluate import score_candidates
-    from clear_data.pdm.cache.metric_cache import caches_from_table
+    from clear_data.pdm.versions import PDMS
     from pipelines.positives import load_positives
 
     dataset, logs, cached, summary = computed
@@ -170,7 +182,7 @@ def test_every_positive_is_feasible_and_matches_a_rescoring(computed):
     caches = [c for log, split in logs.items() for c in caches_from_table(dataset.read_shard("metric_cache_v1", log, {"split": split}))]
     for cache in caches:
         token = cache.scene_token
-        scored = score_candidates(cache, vocab.poses)  # (64,) the test's own scoring of the whole vocabulary
+        scored = score_candidates(PDMS, cache, vocab.poses)  # (64,) the test's own scoring of the whole vocabulary
         feasible = np.flatnonzero((scored.dac == 1) & (scored.nc == 1) & (scored.ddc == 1) & (scored.progress_m > 0))
         got = loaded[token]
         assert sets[token]["feasible"] == len(feasible) and sets[token]["kept"] == len(got) == min(P, len(feasible))
@@ -182,7 +194,7 @@ def test_every_positive_is_feasible_and_matches_a_rescoring(computed):
         for name in ("nc", "dac", "ddc", "ep", "ttc", "comfort", "pdms", "progress_m"):
             assert [r[name] for r in stored] == getattr(scored, name)[got.entry_ids].tolist()  # same bits
         # re-scoring the positives alone gives the same verdict (EP pairs with PDM-Closed only)
-        again = score_candidates(cache, got.poses)
+        again = score_candidates(PDMS, cache, got.poses)
         assert (again.dac == 1).all() and (again.nc == 1).all() and (again.ddc == 1).all() and (again.progress_m > 0).all()
         # diversity: picks are farther apart than the cover radius that every feasible entry is within
         picks = got.poses
@@ -299,7 +311,7 @@ def test_missing_inputs_raise_named_errors(computed, tmp_path):
 
 
 def test_bad_expert_is_a_named_error(computed):
-    from clear_data.pdm.cache.metric_cache import caches_from_table
+    from clear_data.pdm.cache.table import caches_from_table
     from clear_data.positives import select_positives
 
     dataset, logs, *_ = computed

@@ -7,8 +7,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from pipelines.cli import main as cli
 from clear_data.tables import load_schema
+from pipelines.cli import main as cli
 
 
 @pytest.fixture(scope="module")

@@ -10,8 +10,14 @@ import pytest
 from clear_data.errors import NoDataError
 from clear_data.trajectory.kinematic import sample_trajectories
 from clear_data.trajectory.maneuvers import MANEUVER_NAMES
-from clear_data.trajectory.vocabulary import (KMeansConfig, assign, build_vocabulary, features_to_poses, kmeans,
-                                              trajectory_features)
+from clear_data.trajectory.vocabulary import (
+    KMeansConfig,
+    assign,
+    build_vocabulary,
+    features_to_poses,
+    kmeans,
+    trajectory_features,
+)
 
 
 def planted(n_per: int = 100, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -8,20 +8,11 @@ import pyarrow as pa
 from clear_data.geometry import absolute_to_relative
 from clear_data.navsim.log import AGENT_CLASSES, LogFrames
 from clear_data.navsim.scenes import SceneFilter, SceneWindow
+from clear_data.tables.codecs import nested
 from clear_data.trajectory.maneuvers import classify_maneuvers, maneuver_names
 
 EC_MAX_GAP_S = 0.55  # infer_start_adjacent_mapping (NAVSIM v2)
 HUMAN_FUTURE_POSES = 8  # HumanAgent: get_future_trajectory(8)
-
-
-def nested(values: np.ndarray, dtype: pa.DataType) -> pa.Array:
-    """(N, a, b, …) numpy → list<list<…>> Arrow without a Python loop."""
-    values = np.ascontiguousarray(values)
-    flat = pa.array(values.reshape(-1), type=dtype)
-    for size in reversed(values.shape[1:]):
-        n = len(flat) // size
-        flat = pa.ListArray.from_arrays(pa.array(np.arange(n + 1, dtype=np.int32) * size), flat)
-    return flat
 
 
 def frames_table(log: LogFrames) -> pa.Table:

@@ -65,9 +65,8 @@ class IdmConfig:
 
 @dataclass(frozen=True)
 class PdmConfig:
-    """One preset per NAVSIM version; ``version`` names the metric in every output column."""
+    """The constants of one NAVSIM version (a preset of ``clear_data.pdm.versions``)."""
 
-    version: str = "navsim_v1"
     scorer: ScorerConfig = field(default_factory=ScorerConfig)
     idm: IdmConfig = field(default_factory=IdmConfig)
     proposal_sampling: Sampling = PROPOSAL_SAMPLING
@@ -75,5 +74,4 @@ class PdmConfig:
 
 
 NAVSIM_V1 = PdmConfig()
-NAVSIM_V2 = PdmConfig(version="navsim_v2", observation_horizon_steps=40)
-PRESETS = {"navsim_v1": NAVSIM_V1, "navsim_v2": NAVSIM_V2}
+NAVSIM_V2 = PdmConfig(observation_horizon_steps=40)

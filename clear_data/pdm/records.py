@@ -88,3 +88,40 @@ class DrivableMap:
     def __post_init__(self) -> None:
         if not (len(self.tokens) == len(self.types) == len(self.polygons)):
             raise ShapeError("DrivableMap: tokens, types and polygons differ in length")
+
+
+@dataclass(frozen=True)
+class SceneInputs:
+    """One scene window: n = h + f frames; iteration i is frame h-1+i. Boxes are global."""
+
+    token: str
+    log_name: str
+    map_location: str
+    num_history_frames: int
+    frame_tokens: np.ndarray  # (n,) str
+    timestamp_us: np.ndarray  # (n,) int64
+    ego_pose: np.ndarray  # (n, 3) global rear axle
+    ego_velocity: np.ndarray  # (n, 2) float32 values as float64
+    ego_acceleration: np.ndarray  # (n, 2)
+    route: list[str]  # roadblock_ids of the current frame
+    ann_frame: np.ndarray  # (A,) int64 window frame index
+    ann_track: np.ndarray  # (A,) str
+    ann_category: np.ndarray  # (A,) str
+    ann_is_agent: np.ndarray  # (A,) bool
+    ann_pose: np.ndarray  # (A, 3) global x, y, heading
+    ann_size: np.ndarray  # (A, 3) length, width, height
+    ann_velocity: np.ndarray  # (A, 2) global vx, vy
+    traffic_lights: list[list[tuple[str, bool]]]  # per window frame
+    future_poses: np.ndarray  # (8, 3) expert future, ego frame
+
+    def iteration(self, i: int) -> int:
+        """Window frame index of iteration i (0 = current frame)."""
+        return self.num_history_frames - 1 + i
+
+    def ego_state(self, i: int = 0) -> EgoState:
+        f = self.iteration(i)
+        return EgoState(self.ego_pose[f], self.ego_velocity[f], self.ego_acceleration[f], int(self.timestamp_us[f]))
+
+    def annotations(self, i: int) -> np.ndarray:
+        """Rows of the annotations of iteration i, in log order."""
+        return np.flatnonzero(self.ann_frame == self.iteration(i))

@@ -27,7 +27,13 @@ from typing import Any, Mapping
 import numpy as np
 
 from clear_data.errors import ConfigError
-from clear_data.pools.generator import Generated, GeneratorScene, GeneratorSpec, check_request, register_generator
+from clear_data.pools.generator import (
+    Generated,
+    GeneratorScene,
+    GeneratorSpec,
+    check_request,
+    register_generator,
+)
 from clear_data.trajectory.pca import PcaBasis, decode, encode
 
 NAME = "drift-pca"

@@ -13,9 +13,18 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from clear_data.errors import SceneError
+from clear_data.pdm.scoring.evaluate import score_candidates
+from clear_data.pdm.versions import MetricVersion
 from clear_data.pools.generator import Generator, GeneratorScene
-from clear_data.pools.labels import KOptRule, SchemeStats, k_opt, scheme_geometry, scheme_stats, scheme_values
-from clear_data.pools.metrics import PoolMetric, column, score_columns
+from clear_data.pools.labels import (
+    KOptRule,
+    SchemeStats,
+    k_opt,
+    scheme_geometry,
+    scheme_stats,
+    scheme_values,
+)
+from clear_data.pools.metrics import column, score_columns
 from clear_data.pools.schemes import SchemeGrid, scheme_seed
 
 
@@ -48,8 +57,10 @@ class ScenePool:
 
 
 def build_pool(scene: GeneratorScene, generator: Generator, grid: SchemeGrid, seed: int,
-               metrics: Sequence[PoolMetric], caches: Mapping[str, Any], rule: KOptRule) -> ScenePool:
-    """Generate, score and label one scene's pool. ``caches``: metric name → that scene's cache."""
+               metrics: Sequence[MetricVersion], caches: Mapping[str, Any], rule: KOptRule, human_filter: bool = True,
+               contexts: Mapping[str, Any] | None = None) -> ScenePool:
+    """Generate, score and label one scene's pool. ``caches``: metric name → that scene's cache;
+    ``contexts``: metric name → its scoring context when the caller has one."""
     schemes = grid.schemes
     _, sizes = grid.scheme_arrays()
     seeds = np.array([scheme_seed(seed, generator.name, scene.scene_token, s) for s in schemes], dtype=np.int64)
@@ -65,12 +76,12 @@ def build_pool(scene: GeneratorScene, generator: Generator, grid: SchemeGrid, se
     scores: dict[str, np.ndarray] = {}
     labels: dict[str, MetricLabels] = {}
     for metric in metrics:
-        cache = caches[metric.name]
-        record = metric.score(cache, batch, metric.context(cache))
+        context = (contexts or {}).get(metric.name)
+        record = score_candidates(metric, caches[metric.name], batch, human_filter=human_filter, context=context)
         scores.update(score_columns(metric, record, slice(0, m)))
         expert = score_columns(metric, record, slice(m, m + 1))
-        stats = scheme_stats(scores[column(metric.name, metric.name)], scores[column(metric.name, "nc")],
-                             scores[column(metric.name, "dac")], scheme_index, len(schemes))
+        stats = scheme_stats(scores[column(metric, metric.name)], scores[column(metric, "nc")],
+                             scores[column(metric, "dac")], scheme_index, len(schemes))
         values = scheme_values(stats, sizes, rule)
         labels[metric.name] = MetricLabels(stats, values, int(k_opt(values, sizes, rule.tie_tolerance)), expert)
     diversity, expert_distance = scheme_geometry(poses, scene.expert, scheme_index, sizes)

@@ -12,17 +12,15 @@ import numpy as np
 import pyarrow as pa
 
 from clear_data.errors import NoDataError
-from clear_data.navsim.records import nested
 from clear_data.pools.labels import KOptRule
-from clear_data.pools.metrics import PROVENANCE, SCORES, column
+from clear_data.pools.metrics import ALL_METRICS, column
 from clear_data.pools.pool import ScenePool
 from clear_data.pools.schemes import SchemeGrid
-
-ALL_METRICS = ("pdms", "epdms")
+from clear_data.tables.codecs import nested
 
 
 def metrics_label(metrics: Sequence[str]) -> str:
-    return ",".join(m for m in ALL_METRICS if m in metrics)
+    return ",".join(v.name for v in ALL_METRICS if v.name in metrics)
 
 
 def rule_label(rule: KOptRule) -> str:
@@ -40,11 +38,11 @@ def _steps(values: np.ndarray) -> pa.Array:
 
 def _score_arrays(scores: dict[str, np.ndarray], computed: Sequence[str], n: int, prefix: str = "") -> dict[str, pa.Array]:
     out = {}
-    for metric in ALL_METRICS:
-        names = [(name, pa.float64()) for name in SCORES[metric]] + ([] if prefix else list(PROVENANCE[metric]))
+    for version in ALL_METRICS:
+        names = [(name, pa.float64()) for name in version.columns] + ([] if prefix else list(version.provenance))
         for name, dtype in names:
-            key = column(metric, name)
-            if metric not in computed:
+            key = column(version, name)
+            if version.name not in computed:
                 out[prefix + key] = pa.nulls(n, dtype)
             elif dtype == pa.int64():
                 out[prefix + key] = _steps(scores[key])
@@ -100,7 +98,7 @@ def schemes_table(pools: Sequence[ScenePool], log_name: str, grid: SchemeGrid, c
         "seed": pa.array(np.concatenate([p.seeds for p in pools]), pa.int64()),
         "metrics": _strings(metrics_label(computed), rows),
     }
-    for metric in ALL_METRICS:
+    for metric in (v.name for v in ALL_METRICS):
         for stat in ("max", "mean", "top5_mean", "share_nc0", "share_dac0"):
             if metric in computed:
                 values = np.concatenate([getattr(p.labels[metric].stats, stat) for p in pools])
@@ -149,7 +147,7 @@ def labels_table(pools: Sequence[ScenePool], log_name: str, grid: SchemeGrid, co
         "scheme_alpha": nested(np.tile(alpha, (z, 1)), pa.float64()),
         "scheme_n": nested(np.tile(sizes, (z, 1)), pa.int64()),
     }
-    for metric in ALL_METRICS:
+    for metric in (v.name for v in ALL_METRICS):
         if metric in computed:
             data[f"{metric}_k_opt"] = pa.array([p.labels[metric].k_opt for p in pools], pa.int64())
             data[f"{metric}_scheme_values"] = nested(np.stack([p.labels[metric].values for p in pools]), pa.float64())
@@ -159,9 +157,11 @@ def labels_table(pools: Sequence[ScenePool], log_name: str, grid: SchemeGrid, co
             data[f"{metric}_scheme_values"] = pa.nulls(z, pa.list_(pa.float64()))
             data[f"{metric}_best"] = pa.nulls(z, pa.float64())
     expert = {}
-    for metric in computed:
-        for name in SCORES[metric]:
-            key = column(metric, name)
-            expert[key] = np.concatenate([p.labels[metric].expert[key] for p in pools])
+    for version in ALL_METRICS:
+        if version.name not in computed:
+            continue
+        for name in version.columns:
+            key = column(version, name)
+            expert[key] = np.concatenate([p.labels[version.name].expert[key] for p in pools])
     data.update(_score_arrays(expert, computed, z, prefix="expert_"))
     return pa.table(data)

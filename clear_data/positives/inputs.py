@@ -11,7 +11,7 @@ import pyarrow.dataset as ds
 from clear_data.errors import NoDataError, SchemaError
 from clear_data.positives.records import VocabularyEntries
 from clear_data.tables import Dataset
-from clear_data.trajectory.experts import list_array_to_numpy
+from clear_data.tables.codecs import list_array_to_numpy
 
 VOCABULARY = "vocabulary"
 

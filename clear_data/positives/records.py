@@ -56,7 +56,7 @@ class AdmissionScores:
     @classmethod
     def of(cls, scores) -> "AdmissionScores":
         """From any record with these fields (e.g. ``CandidateScores``)."""
-        return cls(**{name: np.asarray(getattr(scores, name), np.float64) for name in SCORE_FIELDS})
+        return cls(**{name: np.asarray(scores[name], np.float64) for name in SCORE_FIELDS})
 
     def take(self, rows) -> "AdmissionScores":
         return AdmissionScores(**{f.name: getattr(self, f.name)[rows] for f in fields(self)})

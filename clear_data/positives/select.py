@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 
 from clear_data.errors import ShapeError
-from clear_data.pdm.config import NAVSIM_V1, PdmConfig
-from clear_data.pdm.scoring.evaluate import score_candidates
 from clear_data.pdm.cache.metric_cache import MetricCache
-from clear_data.pdm.scoring.scorer import ScoringContext
+from clear_data.pdm.scoring.batch import ScoringContext
+from clear_data.pdm.scoring.evaluate import score_candidates
+from clear_data.pdm.versions import PDMS, MetricVersion
 from clear_data.positives.config import AdmissionThresholds, SelectionConfig
 from clear_data.positives.records import AdmissionScores, PositiveSet, VocabularyEntries
 from clear_data.positives.sampling import farthest_point_sampling, scene_rng
@@ -32,7 +32,7 @@ def admission_gates(scores: AdmissionScores, thresholds: AdmissionThresholds) ->
 
 
 def select_positives(cache: MetricCache, vocabulary: VocabularyEntries, expert: np.ndarray, expert_maneuver: str,
-                     config: SelectionConfig = SelectionConfig(), pdm_config: PdmConfig = NAVSIM_V1,
+                     config: SelectionConfig = SelectionConfig(), version: MetricVersion = PDMS,
                      context: ScoringContext | None = None) -> PositiveSet:
     """Positive set of the scene of ``cache``; ``expert`` (8, 3) is its future in the ego frame."""
     expert = np.asarray(expert, dtype=np.float64)
@@ -40,7 +40,7 @@ def select_positives(cache: MetricCache, vocabulary: VocabularyEntries, expert: 
         raise ShapeError(f"positives of scene {cache.scene_token}: expert must be finite (8, 3), got {expert.shape}")
     k = len(vocabulary)
     batch = np.concatenate([vocabulary.poses, expert[None]])  # (K + 1, 8, 3)
-    scores = AdmissionScores.of(score_candidates(cache, batch, pdm_config, context))  # (K + 1,)
+    scores = AdmissionScores.of(score_candidates(version, cache, batch, context=context))  # (K + 1,)
     gates = admission_gates(scores, config.thresholds)  # (4, K + 1)
     admitted = gates.all(axis=0)  # (K + 1,)
     feasible = np.flatnonzero(admitted[:k])  # (F,) ascending entry order

@@ -12,10 +12,9 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from clear_data.errors import NoDataError, SchemaError
-from clear_data.navsim.records import nested
 from clear_data.positives.records import SCORE_FIELDS, PositiveSet, ScenePositives
 from clear_data.tables import Dataset
-from clear_data.trajectory.experts import list_array_to_numpy
+from clear_data.tables.codecs import list_array_to_numpy, nested
 
 TABLE = "positives"
 SETS_TABLE = "positive_sets"

@@ -17,8 +17,18 @@ import shapely
 from clear_data.synth.curves import offset_polygon, quintic, resample, unit
 from clear_data.synth.network import Arm, Junction, Network
 from clear_data.synth.params import TURN_LEFT, TURN_RIGHT, TURN_STRAIGHT, SynthParams
-from clear_data.synth.records import (Boundary, Connector, Crossing, Crosswalk, FidCounter, Intersection, Roadblock,
-                                      RoadblockConnector, Signal, StopPolygon)
+from clear_data.synth.records import (
+    Boundary,
+    Connector,
+    Crossing,
+    Crosswalk,
+    FidCounter,
+    Intersection,
+    Roadblock,
+    RoadblockConnector,
+    Signal,
+    StopPolygon,
+)
 from clear_data.synth.roads import chain_extents
 
 BOUNDARY_CONNECTOR = 1  # boundary_type_fid of connector boundaries (as the conformance maps)

@@ -8,12 +8,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as ds
 
-from clear_data.errors import NoDataError, ShapeError
+from clear_data.errors import NoDataError
 from clear_data.tables import Dataset
+from clear_data.tables.codecs import list_array_to_numpy
 
 
 @dataclass(frozen=True)
@@ -30,19 +30,6 @@ class ExpertFutures:
 
     def take(self, mask) -> "ExpertFutures":
         return ExpertFutures(self.scene_token[mask], self.split[mask], self.poses[mask], self.speed0[mask])
-
-
-def list_array_to_numpy(column: pa.ChunkedArray | pa.Array, shape: tuple[int, ...], where: str) -> np.ndarray:
-    """A (nested) list column of fixed inner lengths → (N, *shape) float64, without Python rows."""
-    array = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
-    n = len(array)
-    values = array
-    for _ in shape:
-        values = values.flatten()
-    flat = values.to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
-    if flat.size != n * int(np.prod(shape)):
-        raise ShapeError(f"{where}: expected {n} rows of shape {shape}, got {flat.size} values")
-    return flat.reshape((n, *shape))
 
 
 def read_expert_futures(dataset: Dataset, splits: tuple[str, ...] | None = None, num_poses: int = 8) -> ExpertFutures:

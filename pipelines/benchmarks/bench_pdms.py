@@ -42,11 +42,12 @@ def _cpu(fn, repeats: int = 1):
 
 def main() -> None:
     from clear_data.maps.api import load_map_api
-    from clear_data.pdm.scoring.evaluate import reference_poses, score_candidates, scoring_context
     from clear_data.pdm.cache.inputs import log_scene_inputs
-    from clear_data.pdm.cache.metric_cache import build_metric_cache
+    from clear_data.pdm.scoring.batch import scoring_context
+    from clear_data.pdm.scoring.evaluate import reference_poses, score_candidates
     from clear_data.pdm.simulation.simulator import simulate_batches
     from clear_data.pdm.simulation.trajectory import candidate_poses
+    from clear_data.pdm.versions import PDMS
     from clear_data.tables import Dataset
     from clear_data.trajectory.kinematic import sample_trajectories
     from pipelines.ingest import IngestConfig
@@ -72,14 +73,14 @@ def main() -> None:
         R = args.repeats
         for scene in scenes:
             map_api = load_map_api(dataset, scene.map_location)
-            t_cache, (cache, _) = _cpu(lambda: build_metric_cache(scene, map_api), R)
-            t_sim, _ = _cpu(lambda: simulate_batches([reference_poses(cache), candidate_poses(pool, cache.ego)], cache.ego), R)
+            t_cache, (cache, _) = _cpu(lambda: PDMS.build_cache(scene, map_api), R)
+            t_sim, _ = _cpu(lambda: simulate_batches([reference_poses(cache, PDMS), candidate_poses(pool, cache.ego)], cache.ego), R)
             t_ctx = t_first = np.inf
             for _ in range(R):  # a fresh context each time: the first pool classifies the tiles it touches
                 t_c, context = _cpu(lambda: scoring_context(cache))
-                t_f, _ = _cpu(lambda: score_candidates(cache, pool, context=context))
+                t_f, _ = _cpu(lambda: score_candidates(PDMS, cache, pool, context=context))
                 t_ctx, t_first = min(t_ctx, t_c), min(t_first, t_f)
-            t_memo, _ = _cpu(lambda: score_candidates(cache, pool, context=context), R)
+            t_memo, _ = _cpu(lambda: score_candidates(PDMS, cache, pool, context=context), R)
             rows.append((t_cache, t_ctx, t_sim, t_first, t_memo))
         cache_s, ctx_s, sim_s, total_s, memo_s = np.median(np.asarray(rows), axis=0)
         per_cand_ms = 1e3 * (ctx_s + total_s) / args.pool

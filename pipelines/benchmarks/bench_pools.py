@@ -58,9 +58,17 @@ def prepare(work: Path, logs: int, frames: int, workers: int, metrics: str) -> P
 
 def per_scene(root: Path, scenes: int) -> dict[str, float]:
     """Median CPU seconds per scene of each piece of ``build_pool`` and the writing, in this process."""
+    from clear_data.pdm.cache.table import caches_from_table
+    from clear_data.pdm.scoring.batch import scoring_context
+    from clear_data.pdm.scoring.evaluate import score_candidates
+    from clear_data.pdm.versions import PDMS as metric
     from clear_data.pools.generator import GeneratorScene
-    from clear_data.pools.labels import k_opt, scheme_geometry, scheme_stats, scheme_values
-    from clear_data.pools.metrics import pool_metrics
+    from clear_data.pools.labels import (
+        k_opt,
+        scheme_geometry,
+        scheme_stats,
+        scheme_values,
+    )
     from clear_data.pools.pool import build_pool
     from clear_data.pools.tables import candidates_table, labels_table, schemes_table
     from clear_data.tables import Dataset, write_parquet
@@ -68,14 +76,13 @@ def per_scene(root: Path, scenes: int) -> dict[str, float]:
 
     dataset = Dataset(root)
     plan = make_plan(PoolsConfig.from_toml(root), dataset)
-    (metric,) = pool_metrics("pdms")
     grid = plan.grid
     _, sizes = grid.scheme_arrays()
     index = np.repeat(np.arange(grid.num_schemes), sizes)
     log, (split, tokens) = sorted(select_scenes(dataset, None).items())[0]
     clock = time.process_time
     t = clock()
-    caches = {c.scene_token: c for c in metric.read_caches(dataset.read_shard(metric.cache_table, log, {"split": split}))}
+    caches = {c.scene_token: c for c in caches_from_table(dataset.read_shard(metric.cache_table, log, {"split": split}))}
     read_s = (clock() - t) / len(caches)
     positives = load_positives(dataset, split, log)
     times: dict[str, list[float]] = {k: [] for k in ("generate", "context", "score", "stats", "build_pool", "tables_write")}
@@ -87,10 +94,10 @@ def per_scene(root: Path, scenes: int) -> dict[str, float]:
         poses = np.concatenate([plan.generator.generate(scene, s.alpha, s.n, i).poses for i, s in enumerate(grid.schemes)])
         times["generate"].append(clock() - t)
         t = clock()
-        context = metric.context(cache)
+        context = scoring_context(cache)
         times["context"].append(clock() - t)
         t = clock()
-        scores = metric.score(cache, np.concatenate([poses, p.expert[None]]), context)
+        scores = score_candidates(metric, cache, np.concatenate([poses, p.expert[None]]), context=context)
         times["score"].append(clock() - t)
         t = clock()
         stats = scheme_stats(scores.pdms[:-1], scores.nc[:-1], scores.dac[:-1], index, grid.num_schemes)

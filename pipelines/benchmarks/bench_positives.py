@@ -22,10 +22,21 @@ from pathlib import Path
 
 import numpy as np
 
-from clear_data.pdm.scoring.evaluate import score_candidates, scoring_context
-from clear_data.pdm.cache.metric_cache import caches_from_table
-from clear_data.positives import AdmissionScores, SelectionConfig, admission_gates, farthest_point_sampling
-from clear_data.positives.inputs import read_log_experts, read_vocabulary, vocabulary_sizes
+from clear_data.pdm.cache.table import caches_from_table
+from clear_data.pdm.scoring.batch import scoring_context
+from clear_data.pdm.scoring.evaluate import score_candidates
+from clear_data.pdm.versions import PDMS
+from clear_data.positives import (
+    AdmissionScores,
+    SelectionConfig,
+    admission_gates,
+    farthest_point_sampling,
+)
+from clear_data.positives.inputs import (
+    read_log_experts,
+    read_vocabulary,
+    vocabulary_sizes,
+)
 from clear_data.positives.sampling import scene_rng
 from clear_data.tables import Dataset
 from pipelines import metric_cache, positives
@@ -63,7 +74,7 @@ def phase_times(dataset: Dataset, size: int, scenes: int, selection: SelectionCo
         context = scoring_context(cache)
         t1 = time.perf_counter()
         batch = np.concatenate([vocabulary.poses, experts[cache.scene_token][0][None]])  # (K + 1, 8, 3)
-        scores = AdmissionScores.of(score_candidates(cache, batch, context=context))
+        scores = AdmissionScores.of(score_candidates(PDMS, cache, batch, context=context))
         t2 = time.perf_counter()
         feasible = np.flatnonzero(admission_gates(scores, selection.thresholds).all(axis=0)[:size])
         if len(feasible):

@@ -17,7 +17,12 @@ import pstats
 import tempfile
 from pathlib import Path
 
-from pipelines.benchmarks._common import SET_A, cpu_ms, ingest_set_a  # before numpy: per-core timings
+from pipelines.benchmarks._common import (  # before numpy: per-core timings
+    SET_A,
+    cpu_ms,
+    ingest_set_a,
+)
+
 # isort: split
 
 import numpy as np  # noqa: E402
@@ -28,11 +33,11 @@ def build(scene_token: str, n: int, work: Path):
 
     from clear_data.geometry import ego_center_pose
     from clear_data.maps.api import load_map_api
-    from clear_data.pdm.spatial.drivable import build_drivable_map, index_drivable_map
     from clear_data.pdm.cache.inputs import log_scene_inputs
     from clear_data.pdm.cache.observation import gt_observation
+    from clear_data.pdm.scoring.batch import ScoringContext
+    from clear_data.pdm.spatial.drivable import build_drivable_map, index_drivable_map
     from clear_data.pdm.spatial.path import PDMPath
-    from clear_data.pdm.scoring.scorer import ScoringContext
 
     dataset = ingest_set_a(work)
     pdm = {r["scene_token"]: r for r in pq.read_table(SET_A / "pdm_closed.parquet").to_pylist()}[scene_token]
@@ -53,14 +58,13 @@ def build(scene_token: str, n: int, work: Path):
 
 
 def stages(context, pool, repeats: int) -> None:
-    from clear_data.pdm import config
-    from clear_data.pdm.spatial.drivable import is_in_layer
-    from clear_data.pdm.scoring.metrics import collision, ttc
-    from clear_data.pdm.scoring.metrics.comfort import comfort
-    from clear_data.pdm.scoring.metrics.driving_direction import driving_direction_compliance
+    """The batch once, then each v1.1 sub-score on it: where a pool's scoring time goes."""
     from clear_data.pdm.scoring.areas import ego_areas
+    from clear_data.pdm.scoring.batch import SimulatedBatch
+    from clear_data.pdm.scoring.boxes import object_boxes, overlapping_pairs
     from clear_data.pdm.scoring.footprint import ego_footprint
     from clear_data.pdm.scoring.metrics.progress import ego_progress
+    from clear_data.pdm.versions import PDMS
 
     obs = context.observation
     rows = []
@@ -72,15 +76,13 @@ def stages(context, pool, repeats: int) -> None:
 
     ego = stage("footprint", lambda: ego_footprint(pool))
     areas = stage("ego areas (points in polygons)", lambda: ego_areas(context.drivable, ego.coords, context.route_lane_ids))
-    boxes = stage("object boxes", lambda: collision.object_boxes(obs))
-    pairs = stage("overlaps at t (broad + SAT)", lambda: collision.overlapping_pairs(ego, obs, boxes))
-    stage("NC classification", lambda: collision.no_at_fault_collision(pool, ego, obs, boxes, areas.multiple_lanes,
-                                                                         areas.non_drivable, pairs))
-    isect = stage("rear axle in intersection", lambda: is_in_layer(context.drivable, pool[..., :2], config.INTERSECTION))
-    stage("TTC", lambda: ttc.time_to_collision(pool, ego, obs, boxes, pairs, areas.multiple_lanes, areas.non_drivable, isect))
-    stage("comfort", lambda: comfort(pool))
-    stage("progress", lambda: ego_progress(ego.coords, context.centerline))
-    stage("DDC", lambda: driving_direction_compliance(ego.coords, areas.oncoming))
+    boxes = stage("object boxes", lambda: object_boxes(obs))
+    pairs = stage("overlaps at t (broad + SAT)", lambda: overlapping_pairs(ego, obs, boxes))
+    batch = SimulatedBatch(pool, context, ego, areas, boxes, pairs, PDMS.config.scorer, PDMS.config.proposal_sampling)
+    stage("rear axle in intersection", lambda: batch.rear_axle_in_intersection)
+    for sub in PDMS.sub_scores:
+        stage(sub.name, lambda: sub.compute(batch))
+    stage("progress", lambda: ego_progress(batch))
     for name, best, median in rows:
         print(f"  {name:34s} {best:7.1f} ms  (median {median:.1f})")
     print(f"  {'sum of stages':34s} {sum(r[1] for r in rows):7.1f} ms")
@@ -96,18 +98,20 @@ def main(argv: list[str] | None = None) -> int:
     if not (SET_A / "simulated.parquet").is_file():
         print(f"{SET_A} not available")
         return 1
-    from clear_data.pdm.scoring.scorer import score_proposals
+    from clear_data.pdm.scoring.evaluate import pool_scores
+    from clear_data.pdm.versions import PDMS
 
     with tempfile.TemporaryDirectory() as work:
         context, pool = build(args.scene, args.n, Path(work))
-    score_proposals(pool, context)  # warm caches (savgol operators, imports)
-    best, median, _ = cpu_ms(lambda: score_proposals(pool, context), args.repeats)
-    print(f"score_proposals, {args.n} proposals: {best:.1f} ms CPU min, {median:.1f} ms median "
+    score = lambda: pool_scores(PDMS, pool, context)  # noqa: E731
+    score()  # warm caches (savgol operators, imports)
+    best, median, _ = cpu_ms(score, args.repeats)
+    print(f"pool_scores (v1.1), {args.n} proposals: {best:.1f} ms CPU min, {median:.1f} ms median "
           f"(load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores)")
     stages(context, pool, args.repeats)
     if args.profile:
         profile = cProfile.Profile()
-        profile.runcall(score_proposals, pool, context)
+        profile.runcall(score)
         pstats.Stats(profile).sort_stats("cumulative").print_stats(25)
     return 0
 

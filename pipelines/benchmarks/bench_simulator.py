@@ -15,6 +15,7 @@ import pstats
 import time
 
 from pipelines.benchmarks._common import SET_A  # before numpy: per-core timings
+
 # isort: split
 
 import numpy as np  # noqa: E402

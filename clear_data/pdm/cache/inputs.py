@@ -1,51 +1,12 @@
-"""Per-scene inputs of the metric cache, read back from the ingest tables of one log shard."""
+"""Per-scene inputs of the metric cache (:class:`~clear_data.pdm.records.SceneInputs`), read from the ingest tables of one log."""
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 import pyarrow.compute as pc
 
-from clear_data.pdm.records import EgoState
+from clear_data.pdm.records import SceneInputs
 from clear_data.tables import Dataset
-
-
-@dataclass(frozen=True)
-class SceneInputs:
-    """One scene window: n = h + f frames; iteration i is frame h-1+i. Boxes are global."""
-
-    token: str
-    log_name: str
-    map_location: str
-    num_history_frames: int
-    frame_tokens: np.ndarray  # (n,) str
-    timestamp_us: np.ndarray  # (n,) int64
-    ego_pose: np.ndarray  # (n, 3) global rear axle
-    ego_velocity: np.ndarray  # (n, 2) float32 values as float64
-    ego_acceleration: np.ndarray  # (n, 2)
-    route: list[str]  # roadblock_ids of the current frame
-    ann_frame: np.ndarray  # (A,) int64 window frame index
-    ann_track: np.ndarray  # (A,) str
-    ann_category: np.ndarray  # (A,) str
-    ann_is_agent: np.ndarray  # (A,) bool
-    ann_pose: np.ndarray  # (A, 3) global x, y, heading
-    ann_size: np.ndarray  # (A, 3) length, width, height
-    ann_velocity: np.ndarray  # (A, 2) global vx, vy
-    traffic_lights: list[list[tuple[str, bool]]]  # per window frame
-    future_poses: np.ndarray  # (8, 3) expert future, ego frame
-
-    def iteration(self, i: int) -> int:
-        """Window frame index of iteration i (0 = current frame)."""
-        return self.num_history_frames - 1 + i
-
-    def ego_state(self, i: int = 0) -> EgoState:
-        f = self.iteration(i)
-        return EgoState(self.ego_pose[f], self.ego_velocity[f], self.ego_acceleration[f], int(self.timestamp_us[f]))
-
-    def annotations(self, i: int) -> np.ndarray:
-        """Rows of the annotations of iteration i, in log order."""
-        return np.flatnonzero(self.ann_frame == self.iteration(i))
 
 
 def _list2d(column, width: int, dtype=np.float64) -> np.ndarray:

@@ -1,7 +1,7 @@
 """NAVSIM v2 metric cache (epdms-v2.md §2, §3): what one-stage EPDMS scoring needs per scene.
 
-Beside the v1 layout (``MetricCache``, here with v2 content) it holds the human trajectory for
-the penalty filter, the logged past for history comfort and the scene type. Differences from
+The same :class:`MetricCache` record as v1, with its v2-only fields filled: the human trajectory
+for the penalty filter, the logged past for history comfort and the scene type. Differences from
 v1 in the shared fields: the GT observation has 41 maps (0 … 4 s) with the red lights of the
 *uncorrected* route at 10 Hz (zero-order hold of iterations 0 … 8), the PDM-Closed reference
 is chosen by the v2 scorer, and the log-replay policy's removal of every object whose box
@@ -10,68 +10,32 @@ touches the initial ego footprint is already applied (the removed tokens are kep
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
-import pyarrow as pa
 import shapely
 
-from clear_data.errors import SceneError, ShapeError
+from clear_data.errors import SceneError
 from clear_data.geometry import box_corners, ego_corners
 from clear_data.maps.api import MapApi
-from clear_data.navsim.records import nested
-from clear_data.pdm.config import NAVSIM_V2, STATE_SIZE, PdmConfig
-from clear_data.pdm.spatial.drivable import DrivableIndex
-from clear_data.pdm.cache.inputs import SceneInputs
-from clear_data.pdm.cache.metric_cache import MetricCache, build_metric_cache, caches_from_table, caches_to_table
+from clear_data.pdm.cache.metric_cache import (
+    ORIGINAL,
+    SYNTHETIC,
+    EgoPast,
+    MetricCache,
+    build_metric_cache,
+)
 from clear_data.pdm.cache.observation import gt_observation, red_lights_from_status
-from clear_data.pdm.records import EgoState, Observation
+from clear_data.pdm.closed.planner import ProposalScorer
 from clear_data.pdm.closed.route import load_route
+from clear_data.pdm.config import PdmConfig
+from clear_data.pdm.records import Observation, SceneInputs
 from clear_data.pdm.simulation.trajectory import ego_state_array
+from clear_data.pdm.spatial.drivable import DrivableIndex
 
-ORIGINAL, SYNTHETIC = 0, 1  # navsim SceneFrameType
 SYNTHETIC_TOKEN_LENGTH = 17  # metric_cache_processor: "TODO: we should infer this from the scene metadata"
 PAST_ITERATIONS = (-3, -2, -1, 0)  # get_ego_past_trajectory(0, 1.5): t0 − 1.5 s … t0
 STATUS_STEP_S = 0.5  # traffic-light status rate of the logs
-
-
-@dataclass(frozen=True)
-class MetricCacheV2:
-    """One scene's v2 metric cache; ``core`` has the v1 fields with v2 content (see the module doc)."""
-
-    core: MetricCache  # observation: 41 maps, route red lights, log replay applied; PDM-Closed v2
-    scene_type: int  # ORIGINAL or SYNTHETIC
-    human_poses: np.ndarray | None  # (8, 3) logged future, ego rear-axle frame at 0.5 … 4 s; None if synthetic
-    past_time_us: np.ndarray  # (4,) int64 frames t0 − 1.5 s … t0
-    past_states: np.ndarray  # (4, 11) logged ego state arrays at those frames (steering and angular terms 0)
-    removed_tokens: tuple[str, ...]  # objects the log-replay policy dropped (box touching the ego at t0)
-
-    def __post_init__(self) -> None:
-        if self.scene_type not in (ORIGINAL, SYNTHETIC):
-            raise SceneError(self.core.scene_token, f"scene_type must be {ORIGINAL} or {SYNTHETIC}, got {self.scene_type!r}")
-        if self.human_poses is not None:
-            human = np.asarray(self.human_poses, dtype=np.float64)
-            if human.shape != (8, 3) or not np.isfinite(human).all():
-                raise ShapeError(f"MetricCacheV2.human_poses: expected finite (8, 3), got {human.shape}")
-            object.__setattr__(self, "human_poses", human)
-        past_time = np.asarray(self.past_time_us, dtype=np.int64)
-        past = np.asarray(self.past_states, dtype=np.float64)
-        if past_time.ndim != 1 or len(past_time) < 2 or past.shape != (len(past_time), STATE_SIZE):
-            raise ShapeError(f"MetricCacheV2: past states {past.shape} at {past_time.shape} times, need (K ≥ 2, {STATE_SIZE})")
-        object.__setattr__(self, "past_time_us", past_time)
-        object.__setattr__(self, "past_states", past)
-
-    @property
-    def scene_token(self) -> str:
-        return self.core.scene_token
-
-    @property
-    def ego(self) -> EgoState:
-        return self.core.ego
-
-    @property
-    def observation(self) -> Observation:
-        return self.core.observation
 
 
 def scene_type(token: str) -> int:
@@ -99,12 +63,12 @@ def human_trajectory(scene: SceneInputs, num_poses: int = 8) -> np.ndarray:
     return out[1:]
 
 
-def past_ego(scene: SceneInputs) -> tuple[np.ndarray, np.ndarray]:
-    """Timestamps (4,) and state arrays (4, 11) of the logged ego at iterations −3 … 0."""
+def past_ego(scene: SceneInputs) -> EgoPast:
+    """The logged ego at iterations −3 … 0: timestamps (4,) and state arrays (4, 11)."""
     if scene.iteration(PAST_ITERATIONS[0]) < 0:
         raise SceneError(scene.token, f"history comfort needs 4 history frames, the scene has {scene.num_history_frames}")
     time_us = np.array([scene.timestamp_us[scene.iteration(i)] for i in PAST_ITERATIONS], dtype=np.int64)
-    return time_us, np.stack([ego_state_array(scene.ego_state(i)) for i in PAST_ITERATIONS])
+    return EgoPast(time_us, np.stack([ego_state_array(scene.ego_state(i)) for i in PAST_ITERATIONS]))
 
 
 def route_red_lights(scene: SceneInputs, map_api: MapApi, horizon_steps: int, interval_s: float = 0.1):
@@ -140,45 +104,13 @@ def remove_initial_overlaps(observation: Observation, ego_rear_axle: np.ndarray)
     return replace(observation, **columns), tuple(str(t) for t in observation.tokens[touching])
 
 
-def build_metric_cache_v2(scene: SceneInputs, map_api: MapApi, config: PdmConfig = NAVSIM_V2) -> tuple[MetricCacheV2, DrivableIndex]:
+def build_metric_cache_v2(scene: SceneInputs, map_api: MapApi, config: PdmConfig,
+                          proposal_scorer: ProposalScorer) -> tuple[MetricCache, DrivableIndex]:
     """The v2 metric cache of one scene (``MetricCacheProcessor.compute_metric_cache``), and its drivable index."""
     horizon = config.proposal_sampling.num_poses  # 40: maps at 0 … 4 s
     red_lights = route_red_lights(scene, map_api, horizon, config.proposal_sampling.interval_s)
     observation, removed = remove_initial_overlaps(gt_observation(scene, horizon, red_lights), scene.ego_state(0).rear_axle)
-    core, index = build_metric_cache(scene, map_api, config, observation)
+    core, index = build_metric_cache(scene, map_api, config, proposal_scorer, observation)
     kind = scene_type(scene.token)
-    past_time_us, past_states = past_ego(scene)
     human = human_trajectory(scene) if kind == ORIGINAL else None
-    return MetricCacheV2(core, kind, human, past_time_us, past_states, removed), index
-
-
-def caches_v2_to_table(caches: list[MetricCacheV2]) -> pa.Table:
-    """Rows of ``metric_cache_v2`` (without the split partition column): the v1 columns, then the v2 ones."""
-    table = caches_to_table([c.core for c in caches])
-    f64 = pa.float64()
-    humans = [None if c.human_poses is None else np.asarray(c.human_poses).tolist() for c in caches]
-    extra = {
-        "scene_type": pa.array([c.scene_type for c in caches], pa.int64()),
-        "human_poses": pa.array(humans, pa.list_(pa.list_(f64))),
-        "past_time_us": nested(np.stack([c.past_time_us for c in caches]), pa.int64()),
-        "past_states": nested(np.stack([c.past_states for c in caches]), f64),
-        "log_replay_removed": pa.array([list(c.removed_tokens) for c in caches], pa.list_(pa.string())),
-    }
-    for name, column in extra.items():
-        table = table.append_column(name, column)
-    return table
-
-
-def caches_v2_from_table(table: pa.Table) -> list[MetricCacheV2]:
-    cores = caches_from_table(table)
-    rows = table.select(["scene_type", "human_poses", "past_time_us", "past_states", "log_replay_removed"]).to_pylist()
-    return [
-        MetricCacheV2(
-            core=core, scene_type=int(r["scene_type"]),
-            human_poses=None if r["human_poses"] is None else np.asarray(r["human_poses"], np.float64),
-            past_time_us=np.asarray(r["past_time_us"], np.int64),
-            past_states=np.asarray(r["past_states"], np.float64).reshape(len(r["past_time_us"]), -1),
-            removed_tokens=tuple(r["log_replay_removed"]),
-        )
-        for core, r in zip(cores, rows)
-    ]
+    return replace(core, scene_type=kind, human_poses=human, past=past_ego(scene), removed_tokens=removed), index

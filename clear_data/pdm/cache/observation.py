@@ -13,9 +13,8 @@ import numpy as np
 
 from clear_data.errors import SceneError, ShapeError
 from clear_data.geometry import wrap
-from clear_data.pdm.cache.inputs import SceneInputs
+from clear_data.pdm.records import Observation, SceneInputs
 from clear_data.pdm.spatial.path import interp_linear
-from clear_data.pdm.records import Observation
 
 # nuPlan TrackedObjectType values: TrackedObjects sorts each frame by them (stable)
 TYPE_VALUE = {"vehicle": 0, "pedestrian": 1, "bicycle": 2, "traffic_cone": 3, "barrier": 4, "czone_sign": 5,

@@ -13,9 +13,9 @@ import shapely
 from clear_data.errors import MapError
 from clear_data.geometry import ego_center_pose, ego_corners, wrap
 from clear_data.maps.api import MapApi
-from clear_data.pdm.spatial.drivable import intersects as drivable_intersects
-from clear_data.pdm.records import DrivableMap
 from clear_data.pdm.closed.route import RouteDicts, block_id, lane_discrete_path
+from clear_data.pdm.records import DrivableMap
+from clear_data.pdm.spatial.drivable import intersects as drivable_intersects
 
 DIJKSTRA_SEARCH_DEPTH = 30  # roadblocks
 

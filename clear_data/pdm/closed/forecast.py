@@ -16,11 +16,10 @@ import shapely
 from clear_data.errors import SceneError
 from clear_data.geometry import box_corners, ego_center_pose, ego_corners, wrap
 from clear_data.maps.api import MapApi
-from clear_data.pdm.config import PDM_CLOSED_SAMPLING, PROPOSAL_SAMPLING
-from clear_data.pdm.cache.inputs import SceneInputs
 from clear_data.pdm.cache.observation import RED_LIGHT_TOKEN, TYPE_VALUE
-from clear_data.pdm.records import Observation
 from clear_data.pdm.closed.route import RouteDicts
+from clear_data.pdm.config import PDM_CLOSED_SAMPLING, PROPOSAL_SAMPLING
+from clear_data.pdm.records import Observation, SceneInputs
 
 MAX_OBJECTS = {"vehicle": 50, "pedestrian": 25, "bicycle": 10}  # pdm_object_manager.MAX_DYNAMIC_OBJECTS
 MAX_STATIC_OBJECTS = 50

@@ -9,6 +9,7 @@ scorer is a parameter because v2 differs only there (EPDMS terms inside the sele
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -16,17 +17,21 @@ from clear_data.errors import ShapeError
 from clear_data.geometry import ego_center_pose
 from clear_data.maps.api import MapApi
 from clear_data.pdm.closed import proposals as prop
-from clear_data.pdm.closed.centerline import centerline_lanes, discrete_centerline, starting_lane
+from clear_data.pdm.closed.centerline import (
+    centerline_lanes,
+    discrete_centerline,
+    starting_lane,
+)
 from clear_data.pdm.closed.forecast import ClosedObservation, closed_observation
-from clear_data.pdm.scoring.closed_scoring import ProposalScorer, scorer_for
-from clear_data.pdm.config import PDM_CLOSED_SAMPLING, PdmConfig
-from clear_data.pdm.spatial.drivable import DrivableIndex, index_drivable_map
-from clear_data.pdm.cache.inputs import SceneInputs
-from clear_data.pdm.spatial.path import PDMPath
-from clear_data.pdm.records import DrivableMap, EgoState
 from clear_data.pdm.closed.route import RouteDicts, correct_route, lane_id, load_route
-from clear_data.pdm.scoring.scorer import ScoringContext
+from clear_data.pdm.config import PDM_CLOSED_SAMPLING, PdmConfig
+from clear_data.pdm.records import DrivableMap, EgoState, SceneInputs
+from clear_data.pdm.scoring.batch import ScoringContext
 from clear_data.pdm.simulation.simulator import simulate
+from clear_data.pdm.spatial.drivable import DrivableIndex, index_drivable_map
+from clear_data.pdm.spatial.path import PDMPath
+
+ProposalScorer = Callable[[np.ndarray, ScoringContext], np.ndarray]  # (P, 41, 11) simulated, context → (P,) scores
 
 
 @dataclass(frozen=True)
@@ -46,14 +51,13 @@ class PdmClosedResult:
 
 
 def pdm_closed_trajectory(scene: SceneInputs, map_api: MapApi, drivable: DrivableMap, config: PdmConfig,
-                          scorer: ProposalScorer | None = None, drivable_index: DrivableIndex | None = None) -> PdmClosedResult:
+                          scorer: ProposalScorer, drivable_index: DrivableIndex | None = None) -> PdmClosedResult:
     """The metric cache's PDM-Closed trajectory.
 
     ``drivable`` is the map built around the initial ego centre (the cache stores the same one);
     pass its ``drivable_index`` when the caller has built it anyway (its classified tiles are
-    reused). ``scorer`` defaults to the internal scorer of ``config.version``.
+    reused). ``scorer`` is the metric version's ranking rule (``MetricVersion.proposal_scorer``).
     """
-    scorer = scorer if scorer is not None else scorer_for(config)
     ego = scene.ego_state(0)
     original = load_route(map_api, scene.route)
     route = load_route(map_api, correct_route(map_api, original, ego.rear_axle))
@@ -81,7 +85,7 @@ def plan(ego: EgoState, map_api: MapApi, route: RouteDicts, observation: ClosedO
     rollout = prop.unroll(batch, s0, float(ego.velocity[0]), targets, observation, search, idm, proposal_steps, total_steps)
 
     proposals = rollout.poses[:, : proposal_steps + 1]  # (15, 41, 3)
-    simulated = simulate(proposals, ego)  # (15, 41, 11)
+    simulated = simulate(proposals, ego, config.proposal_sampling)  # (15, 41, 11)
     context = ScoringContext(observation.observation, drivable_index, centerline, route.lane_ids, observation.collided_tokens)
     scores = np.asarray(scorer(simulated, context), dtype=np.float64)
     if scores.shape != (len(proposals),):

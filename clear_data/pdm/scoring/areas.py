@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from clear_data.pdm import config
-from clear_data.pdm.spatial.drivable import DrivableIndex, contained_bits
 from clear_data.pdm.scoring.footprint import CENTER
+from clear_data.pdm.spatial.drivable import DrivableIndex, contained_bits
 
 AREA_TYPES = (config.ROADBLOCK, config.INTERSECTION, 5, config.CARPARK_AREA)  # 5 = DRIVABLE_AREA (never built)
 LANE_TYPES = (config.LANE, config.LANE_CONNECTOR)

@@ -35,11 +35,13 @@ from clear_data.pdm.config import (
     AX,
     AY,
     HEADING,
+    PROPOSAL_SAMPLING,
     STATE_SIZE,
     STEERING,
     STEERING_RATE,
     VX,
     VY,
+    Sampling,
     X,
     Y,
 )
@@ -81,8 +83,8 @@ class BicycleConfig:
 
 @dataclass(frozen=True)
 class SimulatorConfig:
-    num_poses: int = 40  # proposal sampling: 41 states, 0.1 s apart
-    interval_s: float = 0.1
+    """The tracker and vehicle model; the time grid is the metric's proposal ``Sampling``."""
+
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     bicycle: BicycleConfig = field(default_factory=BicycleConfig)
 
@@ -284,16 +286,18 @@ def _reference_poses(reference, t: int) -> tuple[np.ndarray, np.ndarray, np.ndar
     return ref_x, ref_y, ref_h
 
 
-def simulate(reference: np.ndarray, ego: EgoState, config: SimulatorConfig = NAVSIM_SIMULATOR) -> np.ndarray:
+def simulate(reference: np.ndarray, ego: EgoState, sampling: Sampling = PROPOSAL_SAMPLING,
+             config: SimulatorConfig = NAVSIM_SIMULATOR) -> np.ndarray:
     """``PDMSimulator.simulate_proposals``: track reference poses from the initial ego state.
 
     reference: (N, T ≥ num_poses+1, 11) state arrays or (N, T, 3) poses; only x, y, heading of the
     first num_poses+1 are used. → (N, num_poses+1, 11); state 0 is the initial ego state.
     """
-    return simulate_batches([reference], ego, config)[0]
+    return simulate_batches([reference], ego, sampling, config)[0]
 
 
-def simulate_batches(references, ego: EgoState, config: SimulatorConfig = NAVSIM_SIMULATOR) -> list[np.ndarray]:
+def simulate_batches(references, ego: EgoState, sampling: Sampling = PROPOSAL_SAMPLING,
+                     config: SimulatorConfig = NAVSIM_SIMULATOR) -> list[np.ndarray]:
     """``simulate`` of each batch (same ego), bit for bit, sharing one time loop.
 
     The per-step arithmetic is elementwise, so it runs over every batch's proposals at once (a
@@ -301,10 +305,10 @@ def simulate_batches(references, ego: EgoState, config: SimulatorConfig = NAVSIM
     curvature contraction, whose float sums may depend on the batch shape, run per batch
     exactly as a lone ``simulate`` call runs them.
     """
-    t = config.num_poses + 1
+    t = sampling.num_poses + 1
     poses = [_reference_poses(r, t) for r in references]  # (T, N_b) x, y, heading per batch
-    tracker = replace(config.tracker, discretization_time_s=config.interval_s)  # as PDMSimulator does
-    step_s = config.bicycle.step_s(config.interval_s)
+    tracker = replace(config.tracker, discretization_time_s=sampling.interval_s)  # as PDMSimulator does
+    step_s = config.bicycle.step_s(sampling.interval_s)
     h = tracker.tracking_horizon
     weights = _horizon_sums(h).kappa_weights  # (5, H)
 
@@ -318,7 +322,7 @@ def simulate_batches(references, ego: EgoState, config: SimulatorConfig = NAVSIM
 
     states = np.empty((t, STATE_SIZE, n))  # (T, 11, N)
     states[0] = ego_state_array(ego)[:, None]
-    for i in range(config.num_poses):
+    for i in range(sampling.num_poses):
         j = min(i + h, m - 1)
         window = np.minimum(np.arange(i, i + h), j)  # κ[i:j], then κ[j] repeated
         # (5, N): per batch, single-threaded BLAS on the batch's own (H, N_b) window

@@ -27,9 +27,9 @@ from clear_data.pdm.config import (
     STEERING,
     VX,
     VY,
+    Sampling,
     X,
     Y,
-    Sampling,
 )
 from clear_data.pdm.records import EgoState
 

@@ -13,9 +13,10 @@ import shapely
 
 from clear_data.maps import api as mapapi
 from clear_data.pdm import config
+from clear_data.pdm.records import DrivableMap
 from clear_data.pdm.spatial.point_index import PointIndex, index_polygons, polygon_bits
 from clear_data.pdm.spatial.point_index import contained_bits as _contained_bits
-from clear_data.pdm.records import DrivableMap
+
 
 def build_drivable_map(map_api: mapapi.MapApi, ego_center_xy, radius: float = 100.0) -> DrivableMap:
     """Roadblocks, their lanes, roadblock connectors' lane connectors, intersections, car parks (this order)."""

@@ -18,8 +18,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from clear_data.errors import ShapeError
-from clear_data.pdm.spatial.point_tiles import (SIDE_TOLERANCE, STRIP_BITS, TILE_COLS, TILE_ROWS, TileGrid, TileMemo,
-                                        build_grid, classify_tiles, contains_grouped)
+from clear_data.pdm.spatial.point_tiles import (
+    SIDE_TOLERANCE,
+    STRIP_BITS,
+    TILE_COLS,
+    TILE_ROWS,
+    TileGrid,
+    TileMemo,
+    build_grid,
+    classify_tiles,
+    contains_grouped,
+)
 
 CHUNK = 1 << 15  # points per pass: the temporaries stay in cache (2-3x faster than one pass over a pool)
 GUESS_STRIDE = 8  # every 8th point picks the tiles to classify up front; the rest are classified late

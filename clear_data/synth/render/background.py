@@ -38,12 +38,11 @@ class Background:
             image.paste(self.haze, self.box, self.fog)
 
 
-def _build(camera: CameraModel, height: float) -> Background:
-    width, rows = camera.size
-    k_inv = np.linalg.inv(camera.intrinsic)
+def _build(up: np.ndarray, height: float, intrinsic: np.ndarray, size: tuple[int, int]) -> Background:
+    width, rows = size
+    k_inv = np.linalg.inv(intrinsic)
     u = np.arange(width, dtype=np.float64) + 0.5  # pixel centres
     v = np.arange(rows, dtype=np.float64) + 0.5
-    up = camera.up  # (3,)
     # elevation sine of the ray through every pixel centre: (r · up) / |r|, r = K⁻¹ (u, v, 1)
     ray_x = k_inv[0, 0] * u[None, :] + k_inv[0, 1] * v[:, None] + k_inv[0, 2]  # (H, W)
     ray_y = k_inv[1, 1] * v[:, None] + k_inv[1, 2] + 0.0 * u[None, :]
@@ -71,13 +70,15 @@ def _build(camera: CameraModel, height: float) -> Background:
 
 
 def background(camera: CameraModel) -> Background:
-    """The (cached) background of ``camera``; the ground is the map plane z = 0."""
-    height = float(camera.position_local[2])
-    key = np.concatenate([np.round(camera.up, 9), [round(height, 6)], np.round(camera.intrinsic.ravel(), 9),
-                          np.array(camera.size, dtype=np.float64)]).tobytes()
+    """The (cached) background of ``camera``; the ground is the map plane z = 0. It is built from the
+    rounded mounting (the cache key), so it is a pure function of the key whatever frame came first."""
+    up = np.round(camera.up, 9)  # (3,)
+    height = round(float(camera.position_local[2]), 6)
+    intrinsic = np.round(camera.intrinsic, 9)
+    key = np.concatenate([up, [height], intrinsic.ravel(), np.array(camera.size, dtype=np.float64)]).tobytes()
     found = _CACHE.get(key)
     if found is None:
         if len(_CACHE) >= _CACHE_MAX:
             _CACHE.pop(next(iter(_CACHE)))
-        found = _CACHE[key] = _build(camera, height)
+        found = _CACHE[key] = _build(up, height, intrinsic, camera.size)
     return found

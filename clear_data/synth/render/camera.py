@@ -10,6 +10,13 @@ The last step is NAVSIM's ``visualization/camera.py::_transform_pcs_to_images``:
 points go to the camera through ``inv(sensor2lidar_rotation)`` and ``sensor2lidar_translation``,
 then ``u = (K p)_x / (K p)_z``. Pixel coordinates are continuous with pixel i covering [i, i + 1),
 so ``int(u)`` (what NAVSIM's drawing does) is the pixel a point lands in.
+
+Caveat, from the logs' conventions rather than from this code: NAVSIM's box overlay
+(``add_annotations_to_camera_ax``) feeds ``gt_boxes`` in as *lidar*-frame boxes, while the logs
+(and the metrics) hold them in the ego frame. With log_writer's lidar2ego of (1.5, 0, 1.8) m
+that overlay draws a box 1.5 m farther and 1.8 m higher than it is (≈ 150 px high at 20 m in
+a 1080p CAM_F0). A log with lidar2ego = identity and the mounting in sensor2lidar would make
+both readings agree; this module reads lidar2ego from the frame and needs no change for that.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from clear_data.errors import ConfigError
 from clear_data.synth.log_writer import INTRINSIC
 
 NATIVE_SIZE = (1920, 1080)  # (width, height) px of the image log_writer.INTRINSIC describes (NAVSIM's cameras)
@@ -33,7 +41,7 @@ def scaled_intrinsic(size: tuple[int, int], intrinsic: np.ndarray = INTRINSIC,
     """
     width, height = size
     if width <= 0 or height <= 0:
-        raise ValueError(f"image size must be positive, got {size}")
+        raise ConfigError(f"image size must be positive, got {size}")
     scale = np.diag([width / native[0], height / native[1], 1.0])
     return scale @ np.asarray(intrinsic, dtype=np.float64)
 

@@ -24,7 +24,8 @@ from clear_data.synth.render.background import background
 from clear_data.synth.render.camera import CameraModel, camera_model
 from clear_data.synth.render.raster import Canvas, draw_solids, fill_polygon_set
 from clear_data.synth.render.scene import scene_of
-from clear_data.synth.render.signals import REACH as SIGNAL_REACH, lamp_colours
+from clear_data.synth.render.signals import REACH as SIGNAL_REACH
+from clear_data.synth.render.signals import lamp_colours
 from clear_data.synth.render.solids import Solids, annotation_solids, concat
 
 JPEG_QUALITY = 90
@@ -59,7 +60,7 @@ def render_arrays(frame: dict, world_map: SynthMap, camera: str, size: tuple[int
     cam = _camera(frame, world_map, camera, size)
     back = background(cam)
     canvas = Canvas(back.image.copy(), with_ids)
-    fill_polygon_set(canvas, cam, scene_of(world_map).ground, cam.local_to_cam)
+    fill_polygon_set(canvas, cam, scene_of(world_map).ground)
     back.apply_haze(canvas.image)
     sun = cam.local_to_cam[:3, :3] @ palette.SUN  # (3,) in the camera frame
     draw_solids(canvas, cam, _frame_solids(frame, world_map, cam), sun)

@@ -19,7 +19,7 @@ import numpy as np
 
 from clear_data.synth.records import Roadblock, SynthMap
 from clear_data.synth.render import palette
-from clear_data.synth.render.polygons import PolygonBuilder, ribbon, stations
+from clear_data.synth.render.polygons import PolygonBuilder, ribbon, spans, stations
 
 LINE_WIDTH = 0.12  # m
 CENTRE_GAP = 0.16  # m between the two strips of the centre line
@@ -48,8 +48,8 @@ def add_lane_lines(builder: PolygonBuilder, m: SynthMap) -> None:
                     q0, colour = e + inward * CENTRE_GAP / 2, centre_colour
                 else:
                     q0, colour = e + inward * EDGE_INSET, palette.PAINT_WHITE
-                builder.add(ribbon(block.ref, q0, q0 + inward * LINE_WIDTH, stations(0.0, length)), colour,
-                            reach=REACH)
+                for a, b in spans(0.0, length):
+                    builder.add(ribbon(block.ref, q0, q0 + inward * LINE_WIDTH, stations(a, b)), colour, reach=REACH)
                 continue
             for s0 in np.arange(1.0, length - DASH - 1.0, DASH + GAP):
                 builder.add(ribbon(block.ref, e - LINE_WIDTH / 2, e + LINE_WIDTH / 2, stations(s0, s0 + DASH)),

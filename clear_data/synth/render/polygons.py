@@ -3,6 +3,10 @@
 Why packed: a map has thousands of surface pieces (roadblocks, dashes, crosswalk stripes, kerb
 faces). Keeping their vertices in one (V, 3) array lets every frame transform, cull and classify
 all of them with a handful of numpy calls; only the drawing itself loops over polygons.
+
+Long ribbons the renderer builds itself (lane lines, kerb faces) come in TILE-long pieces, so
+most pieces are dropped by a bounding-circle test or need no clipping. Cutting the map's own
+shapely polygons the same way was measured not to pay (0.4 s more per map for < 1 ms per image).
 """
 
 from __future__ import annotations
@@ -11,6 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+
+from clear_data.errors import ShapeError
+
+TILE = 25.0  # m: long ribbons are cut into pieces of at most this length
 
 
 @dataclass(frozen=True)
@@ -23,16 +31,17 @@ class PolygonSet:
     colours: np.ndarray  # (P, 3) uint8
     centres: np.ndarray  # (P, 2) centre of each polygon's bounding circle
     radii: np.ndarray  # (P,) its radius
+    heights: np.ndarray  # (P, 2) lowest and highest z of each polygon
     reach: np.ndarray  # (P,) m: not drawn when farther from the camera than this
 
     def __post_init__(self) -> None:
         p = len(self.offsets) - 1
         if self.colours.shape != (p, 3) or self.centres.shape != (p, 2) or self.radii.shape != (p,) \
-                or self.reach.shape != (p,) or self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
-            raise ValueError(f"PolygonSet: inconsistent shapes for {p} polygons: colours {self.colours.shape}, "
+                or self.heights.shape != (p, 2) or self.reach.shape != (p,) or self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
+            raise ShapeError(f"PolygonSet: inconsistent shapes for {p} polygons: colours {self.colours.shape}, "
                              f"centres {self.centres.shape}, vertices {self.vertices.shape}")
         if p and (np.diff(self.offsets) < 3).any():
-            raise ValueError("PolygonSet: every polygon needs at least 3 vertices")
+            raise ShapeError("PolygonSet: every polygon needs at least 3 vertices")
 
     def __len__(self) -> int:
         return len(self.offsets) - 1
@@ -74,19 +83,27 @@ class PolygonBuilder:
     def build(self) -> PolygonSet:
         if not self._rings:
             return PolygonSet(np.zeros((0, 3)), np.zeros(1, dtype=np.int64), np.zeros((0, 3), np.uint8),
-                              np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+                              np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(0))
         lo = np.array([r[:, :2].min(axis=0) for r in self._rings])  # (P, 2)
         hi = np.array([r[:, :2].max(axis=0) for r in self._rings])
         return PolygonSet(
             vertices=np.concatenate(self._rings),
             offsets=np.concatenate([[0], np.cumsum([len(r) for r in self._rings])]).astype(np.int64),
             colours=np.array(self._colours, dtype=np.uint8),
-            centres=(lo + hi) / 2, radii=np.hypot(*((hi - lo) / 2).T), reach=np.array(self._reach),
+            centres=(lo + hi) / 2, radii=np.hypot(*((hi - lo) / 2).T),
+            heights=np.array([[r[:, 2].min(), r[:, 2].max()] for r in self._rings]), reach=np.array(self._reach),
         )
 
 
+def spans(s0: float, s1: float, size: float = TILE) -> list[tuple[float, float]]:
+    """[s0, s1] cut into consecutive pieces of at most ``size``."""
+    n = max(1, int(np.ceil((s1 - s0) / size)))
+    edges = np.linspace(s0, s1, n + 1)
+    return list(zip(edges[:-1].tolist(), edges[1:].tolist()))
+
+
 def ribbon(ref, q0, q1, s: np.ndarray) -> np.ndarray:
-    """Ring between lateral offsets q0 and q1 (scalars or per-station) of a RefLine, over stations s (K,).  → (2K, 2)"""
+    """Ring between lateral offsets q0 and q1 (scalars or per station) of a RefLine over stations s (K,). → (2K, 2)"""
     s = np.asarray(s, dtype=np.float64)
     a = ref.offset(np.broadcast_to(np.asarray(q0, dtype=np.float64), s.shape), s)
     b = ref.offset(np.broadcast_to(np.asarray(q1, dtype=np.float64), s.shape), s)

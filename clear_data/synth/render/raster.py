@@ -1,7 +1,10 @@
 """Filling clipped, projected polygons into the image (Pillow does the scanline fill in C).
 
 Everything arrives here in camera coordinates. Per batch: classify against the frustum (clip.py),
-drop what is wholly outside, project what is wholly inside directly and clip the rest one by one.
+drop what is wholly outside it, clip what reaches behind the near plane (one by one) and project.
+Ground polygons are clipped at the near plane only: Pillow fills polygons with vertices far
+outside the image exactly (its edges are clipped to the image rows internally), so the side
+planes serve only to drop what is out of view. Solids are small and clipped to all five planes.
 Pillow rounds vertices to pixel centres at integers, so continuous pixel coordinates (pixel i
 covers [i, i + 1)) are shifted by −½ before filling. An optional id image records, per pixel,
 which solid was painted last there (annotation index + 1; 0 = ground or sky) — the tests use it.
@@ -13,7 +16,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from clear_data.synth.render import palette
-from clear_data.synth.render.camera import CameraModel
+from clear_data.synth.render.camera import NEAR, CameraModel
 from clear_data.synth.render.clip import classify, clip_polygon
 from clear_data.synth.render.polygons import PolygonSet
 from clear_data.synth.render.solids import FACES, Solids, face_shading
@@ -28,11 +31,6 @@ class Canvas:
         self.ids = Image.new("I", image.size, 0) if with_ids else None
         self.id_draw = ImageDraw.Draw(self.ids) if with_ids else None
 
-    def set_image(self, image: Image.Image) -> None:
-        """Continue painting on ``image`` (e.g. after a whole-image composite)."""
-        self.image = image
-        self.draw = ImageDraw.Draw(image)
-
     def fill(self, pixels: np.ndarray, colour: tuple, outline: tuple | None = None, ident: int | None = None) -> None:
         """Fill a polygon given in continuous pixel coordinates (K, 2)."""
         xy = (pixels - 0.5).ravel().tolist()
@@ -41,35 +39,40 @@ class Canvas:
             self.id_draw.polygon(xy, fill=int(ident), outline=int(ident) if outline is not None else None)
 
 
-def fill_polygon_set(canvas: Canvas, camera: CameraModel, polygons: PolygonSet, local_to_cam: np.ndarray) -> int:
-    """Draw the polygons within reach in order; returns how many were drawn."""
+def fill_polygon_set(canvas: Canvas, camera: CameraModel, polygons: PolygonSet) -> int:
+    """Draw the (map-local) polygons within reach in order; returns how many were drawn."""
     if not len(polygons):
         return 0
-    position = camera.position_local[:2]
-    forward = local_to_cam[2, :2]  # camera z axis in map coordinates, horizontal part
-    rel = polygons.centres - position  # (P, 2)
+    local_to_cam = camera.local_to_cam
+    position = camera.position_local  # (3,)
+    forward = local_to_cam[2, :3]  # camera z axis in map coordinates
+    rel = polygons.centres - position[:2]  # (P, 2)
     near = np.hypot(rel[:, 0], rel[:, 1]) - polygons.radii  # (P,) distance of the closest point
-    ahead = rel @ forward + polygons.radii * np.hypot(*forward)  # (P,) > 0 unless wholly behind the camera
-    candidates = np.flatnonzero((near <= polygons.reach) & (ahead > 0.0))
+    # upper bound of camera depth over each polygon's bounding cylinder: ≤ NEAR means wholly behind the near plane
+    depth = rel @ forward[:2] + polygons.radii * np.hypot(*forward[:2]) \
+        + np.max(forward[2] * (polygons.heights - position[2]), axis=1)  # (P,)
+    candidates = np.flatnonzero((near <= polygons.reach) & (depth >= NEAR))
     if not len(candidates):
         return 0
     local, offsets = polygons.take(candidates)
     verts = local @ local_to_cam[:3, :3].T + local_to_cam[:3, 3]  # (V', 3) camera frame
     planes = camera.clip_planes()
-    inside, outside = classify(verts, offsets, planes)
+    crossing, outside = classify(verts, offsets, planes[:1])  # crossing: in front of the near plane …
+    _, outside_side = classify(verts, offsets, planes[1:])
+    crossing, outside = ~crossing, outside | outside_side  # … now: reaching behind it; wholly out of view
     z = np.where(verts[:, 2] > 0.0, verts[:, 2], 1.0)
-    pixels = camera.project(np.column_stack([verts[:, :2], z]))  # (V', 2), valid where inside
+    pixels = camera.project(np.column_stack([verts[:, :2], z]))  # (V', 2), valid where not crossing
     colours = polygons.colours[candidates]
     drawn = 0
     for p in np.flatnonzero(~outside).tolist():
         a, b = offsets[p], offsets[p + 1]
-        if inside[p]:
-            pts = pixels[a:b]
-        else:
-            clipped = clip_polygon(verts[a:b], planes)
+        if crossing[p]:
+            clipped = clip_polygon(verts[a:b], planes[:1])
             if not len(clipped):
                 continue
             pts = camera.project(clipped)
+        else:
+            pts = pixels[a:b]
         canvas.fill(pts, tuple(colours[p].tolist()))
         drawn += 1
     return drawn
@@ -96,7 +99,7 @@ def draw_solids(canvas: Canvas, camera: CameraModel, solids: Solids, sun: np.nda
     inside, outside = classify(flat, np.arange(0, 4 * 6 * n + 1, 4), planes)
     inside, outside = inside.reshape(n, 6), outside.reshape(n, 6)
 
-    decal_normals, decal_facing, decal_inside, decal_outside = _decal_state(solids, planes)
+    decal_facing, decal_inside, decal_outside = _decal_state(solids, planes)
     decals_of: dict[int, list[int]] = {}
     for m, owner in enumerate(solids.decal_owner.tolist()):
         decals_of.setdefault(owner, []).append(m)
@@ -125,11 +128,11 @@ def draw_solids(canvas: Canvas, camera: CameraModel, solids: Solids, sun: np.nda
 
 
 def _decal_state(solids: Solids, planes: np.ndarray):
-    """Per decal: normal, faces the camera, wholly inside, wholly outside.  → (M, 3), (M,), (M,), (M,)"""
+    """Per decal: faces the camera, wholly inside, wholly outside the frustum.  → (M,), (M,), (M,)"""
     m = len(solids.decals)
     if not m:
         empty = np.zeros(0, dtype=bool)
-        return np.zeros((0, 3)), empty, empty, empty
+        return empty, empty, empty
     d = solids.decals
     centre = d.mean(axis=1)  # (M, 3)
     normal = np.cross(d[:, 1] - d[:, 0], d[:, 2] - d[:, 1])  # (M, 3), sign fixed below
@@ -137,4 +140,4 @@ def _decal_state(solids: Solids, planes: np.ndarray):
     normal *= np.where(np.einsum("mk,mk->m", normal, centre - owner_centre) < 0, -1.0, 1.0)[:, None]  # outward
     facing = np.einsum("mk,mk->m", normal, centre) < 0.0
     inside, outside = classify(d.reshape(-1, 3), np.arange(0, 4 * m + 1, 4), planes)
-    return normal, facing, inside, outside
+    return facing, inside, outside

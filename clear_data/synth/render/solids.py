@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from clear_data.errors import ShapeError
 from clear_data.synth.render import palette
 
 # corner k has signs (x, y, z) of SIGNS[k] · (length, width, height) / 2 in the box frame
@@ -50,7 +51,7 @@ class Solids:
         if self.corners.shape[1:] != (8, 3) or self.colours.shape != (n, 3) or self.ids.shape != (n,) \
                 or self.decals.shape[1:] != (4, 3) or self.decal_colours.shape != (m, 3) \
                 or self.decal_owner.shape != (m,):
-            raise ValueError(f"Solids: inconsistent shapes: corners {self.corners.shape}, colours "
+            raise ShapeError(f"Solids: inconsistent shapes: corners {self.corners.shape}, colours "
                              f"{self.colours.shape}, ids {self.ids.shape}, decals {self.decals.shape}")
 
     def __len__(self) -> int:

@@ -13,7 +13,7 @@ import numpy as np
 
 from clear_data.synth.records import SynthMap
 from clear_data.synth.render import palette
-from clear_data.synth.render.polygons import PolygonBuilder, stations
+from clear_data.synth.render.polygons import PolygonBuilder, spans, stations
 
 KERB_HEIGHT = 0.15  # m: sidewalks are raised by this much
 AREA_COLOURS = {"carpark_areas": palette.CARPARK, "generic_drivable_areas": palette.GENERIC_DRIVABLE}
@@ -39,11 +39,12 @@ def add_sidewalks(builder: PolygonBuilder, m: SynthMap) -> None:
         if chain is None or walk.s1 - walk.s0 <= 0.0:
             continue
         side = -1.0 if walk.offset > 0 else 1.0  # toward the carriageway
-        s = stations(walk.s0, walk.s1)
-        edge = chain.ref.offset(np.full(len(s), walk.offset + side * chain.sidewalk / 2), s)  # (K, 2)
-        ring = np.concatenate([np.column_stack([edge, np.zeros(len(s))]),
-                               np.column_stack([edge[::-1], np.full(len(s), KERB_HEIGHT)])])
-        builder.add(ring, palette.KERB, reach=KERB_REACH)
+        for a, b in spans(walk.s0, walk.s1):
+            s = stations(a, b)
+            edge = chain.ref.offset(np.full(len(s), walk.offset + side * chain.sidewalk / 2), s)  # (K, 2)
+            ring = np.concatenate([np.column_stack([edge, np.zeros(len(s))]),
+                                   np.column_stack([edge[::-1], np.full(len(s), KERB_HEIGHT)])])
+            builder.add(ring, palette.KERB, reach=KERB_REACH)
     for area in m.areas:
         if area.layer == "walkways":
             builder.add_shape(area.polygon, palette.SIDEWALK, z=KERB_HEIGHT)

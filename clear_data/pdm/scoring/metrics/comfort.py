@@ -17,6 +17,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from clear_data.pdm.config import AX, AY, HEADING
+from clear_data.pdm.scoring.batch import MetricResult, SimulatedBatch, never_failed
 
 MAX_ABS_MAG_JERK = 8.37
 MAX_ABS_LAT_ACCEL = 4.89
@@ -79,7 +80,7 @@ def comfort_checks(states: np.ndarray, time_s: np.ndarray) -> np.ndarray:
     ], axis=-1)
 
 
-def comfort(states: np.ndarray, interval_s: float = 0.1) -> np.ndarray:
-    """1.0 if all six checks pass, else 0.0.  (N, T, 11) → (N,)"""
-    time_s = np.arange(0, states.shape[1]).astype(np.float64) * interval_s
-    return np.all(comfort_checks(states, time_s), axis=-1).astype(np.float64)
+def comfort(batch: SimulatedBatch) -> MetricResult:
+    """1.0 if all six checks pass over the simulated horizon, else 0.0."""
+    time_s = np.arange(0, batch.states.shape[1]).astype(np.float64) * batch.sampling.interval_s
+    return never_failed(np.all(comfort_checks(batch.states, time_s), axis=-1).astype(np.float64))

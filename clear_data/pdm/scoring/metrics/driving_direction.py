@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from clear_data.pdm.scoring.batch import MetricResult, SimulatedBatch, never_failed
 from clear_data.pdm.scoring.footprint import CENTER
 
 _LANES = 8  # NumPy's pairwise sum keeps 8 partial sums for 8 ≤ n ≤ 128 elements
@@ -42,15 +43,21 @@ def window_sums(progress: np.ndarray, horizon: int) -> np.ndarray:
     return out
 
 
-def driving_direction_compliance(coords: np.ndarray, oncoming: np.ndarray, horizon_s: float = 1.0, interval_s: float = 0.1,
-                                 compliance_m: float = 2.0, violation_m: float = 6.0) -> np.ndarray:
-    """1.0 / 0.5 / 0.0 per proposal.  coords (N, T, 5, 2), oncoming (N, T) bool (v2 also masks intersections)"""
+def driving_direction_compliance(batch: SimulatedBatch, outside_intersections: bool = False) -> MetricResult:
+    """1.0 / 0.5 / 0.0 per proposal: the worst 1 s of centre travel outside on-route lanes.
+
+    ``outside_intersections`` (v2, multiplicative DDC): travel inside an intersection does not count.
+    """
+    scorer, coords = batch.scorer, batch.footprint.coords
+    oncoming = batch.areas.oncoming & ~batch.center_in_intersection if outside_intersections else batch.areas.oncoming
     cx, cy = coords[:, :, CENTER, 0], coords[:, :, CENTER, 1]
     progress = np.zeros(oncoming.shape, dtype=np.float64)
     dx, dy = cx[:, 1:] - cx[:, :-1], cy[:, 1:] - cy[:, :-1]
     progress[:, 1:] = np.sqrt(dx * dx + dy * dy)  # = np.linalg.norm(d, axis=-1) bit for bit
     progress[~oncoming] = 0.0
-    horizon = int(horizon_s / interval_s)
+    horizon = int(scorer.driving_direction_horizon_s / batch.sampling.interval_s)
     # summed like the official per-window np.sum, so that the float sums agree bit for bit
     worst = window_sums(progress, horizon).max(axis=-1)  # (N,)
-    return np.where(worst < compliance_m, 1.0, np.where(worst < violation_m, 0.5, 0.0))
+    value = np.where(worst < scorer.driving_direction_compliance_threshold_m, 1.0,
+                     np.where(worst < scorer.driving_direction_violation_threshold_m, 0.5, 0.0))
+    return never_failed(value)

@@ -13,9 +13,26 @@ import numpy as np
 
 from clear_data.errors import ShapeError
 from clear_data.geometry import EGO_REAR_AXLE_TO_CENTER
-from clear_data.pdm.config import ANGULAR_ACCEL, ANGULAR_VEL, AX, AY, HEADING, STATE_SIZE
-from clear_data.pdm.scoring.metrics.comfort import (MAX_ABS_LAT_ACCEL, MAX_ABS_LON_JERK, MAX_ABS_MAG_JERK, MAX_ABS_YAW_ACCEL,
-                                            MAX_ABS_YAW_RATE, MAX_LON_ACCEL, MIN_LON_ACCEL, phase_unwrap, savgol_operator)
+from clear_data.pdm.config import (
+    ANGULAR_ACCEL,
+    ANGULAR_VEL,
+    AX,
+    AY,
+    HEADING,
+    STATE_SIZE,
+)
+from clear_data.pdm.scoring.batch import MetricResult, SimulatedBatch, never_failed
+from clear_data.pdm.scoring.metrics.comfort import (
+    MAX_ABS_LAT_ACCEL,
+    MAX_ABS_LON_JERK,
+    MAX_ABS_MAG_JERK,
+    MAX_ABS_YAW_ACCEL,
+    MAX_ABS_YAW_RATE,
+    MAX_LON_ACCEL,
+    MIN_LON_ACCEL,
+    phase_unwrap,
+    savgol_operator,
+)
 from clear_data.pdm.simulation.trajectory import sample_poses
 
 ACCELERATION_WINDOW = 8  # v2 (v1: 41 for the accelerations themselves)
@@ -96,14 +113,14 @@ def history_states(past_time_us: np.ndarray, past_states: np.ndarray, interval_s
     return sample_poses(past_time_us, past_states[None], sample_us)[0]
 
 
-def history_comfort(states: np.ndarray, history: np.ndarray | None, interval_s: float = 0.1) -> np.ndarray:
-    """HC per proposal: 1.0 if ``[history; states]`` passes all six v2 checks.  (N, T, 11), (H, 11) → (N,)
+def history_comfort(batch: SimulatedBatch) -> MetricResult:
+    """HC per proposal: 1.0 if ``[history; states]`` passes all six v2 checks.  history (H, 11), states (N, T, 11)
 
-    ``history=None`` (PDM-Closed's scorer, the human-filter run) gives 1 for every proposal.
+    No history (PDM-Closed's scorer, the human-filter run) gives 1 for every proposal.
     """
-    N = states.shape[0]
+    states, history, N = batch.states, batch.history, batch.num_proposals
     if history is None:
-        return np.ones(N)
+        return never_failed(np.ones(N))
     padded = np.concatenate([np.broadcast_to(history, (N,) + history.shape), states], axis=1)  # (N, H + T, 11)
-    time_s = np.arange(padded.shape[1]).astype(np.float64) * interval_s
-    return np.all(comfort_checks_v2(padded, time_s), axis=-1).astype(np.float64)
+    time_s = np.arange(padded.shape[1]).astype(np.float64) * batch.sampling.interval_s
+    return never_failed(np.all(comfort_checks_v2(padded, time_s), axis=-1).astype(np.float64))

@@ -10,9 +10,9 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 
+from clear_data.pdm.scoring.batch import MetricResult, SimulatedBatch, never_failed
 from clear_data.pdm.scoring.footprint import CENTER
 from clear_data.pdm.spatial.path import _point_to_segment
-
 
 NEAR_VERTICES = 6  # vertices fetched per undecided point; fewer than needed → shapely decides
 
@@ -67,9 +67,10 @@ def longest_run(exceeds: np.ndarray, skip: np.ndarray) -> np.ndarray:
     return run.max(axis=1, initial=0)
 
 
-def lane_keeping(coords: np.ndarray, center_in_intersection: np.ndarray, centerline: shapely.LineString,
-                 deviation_limit_m: float = 0.5, horizon_window_s: float = 2.0, interval_s: float = 0.1) -> np.ndarray:
-    """LK per proposal.  coords (N, T, 5, 2), center_in_intersection (N, T) bool → (N,) 1.0 / 0.0"""
-    required = int(np.ceil(horizon_window_s / interval_s))
-    exceeds = beyond_line(coords[:, :, CENTER], centerline, deviation_limit_m)  # (N, T)
-    return np.where(longest_run(exceeds, center_in_intersection) >= required, 0.0, 1.0)
+def lane_keeping(batch: SimulatedBatch) -> MetricResult:
+    """LK: 0 if the centre stays beyond the lateral limit for the horizon window (intersections skipped), else 1."""
+    scorer = batch.scorer
+    required = int(np.ceil(scorer.lane_keeping_horizon_window_s / batch.sampling.interval_s))
+    exceeds = beyond_line(batch.footprint.coords[:, :, CENTER], batch.context.centerline.linestring,
+                          scorer.lane_keeping_deviation_limit_m)  # (N, T)
+    return never_failed(np.where(longest_run(exceeds, batch.center_in_intersection) >= required, 0.0, 1.0))

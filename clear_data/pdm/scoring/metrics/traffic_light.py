@@ -8,33 +8,24 @@ exact GEOS predicate for the few footprints near a red lane connector.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import shapely
 
 from clear_data.geometry import EGO_HALF_LENGTH, EGO_HALF_WIDTH
+from clear_data.pdm.scoring.batch import MetricResult, SimulatedBatch
 from clear_data.pdm.scoring.footprint import CENTER
-from clear_data.pdm.records import Observation
-
 
 REACH = float(np.hypot(EGO_HALF_LENGTH, EGO_HALF_WIDTH)) + 1e-6  # m, centre to corner, with rounding slack
 
 
-@dataclass(frozen=True)
-class TlcResult:
-    tlc: np.ndarray  # (N,) 1.0 or 0.0
-    time_idx: np.ndarray  # (N,) float: first step touching a red light, inf if none
-    token_idx: np.ndarray  # (N,) int: red-light column of that step (first on ties), -1 if none
-
-
-def traffic_light_compliance(coords: np.ndarray, observation: Observation) -> TlcResult:
-    """TLC of proposals.  coords (N, T, 5, 2) footprints; red lights present per step (T_obs ≥ T, R)"""
+def traffic_light_compliance(batch: SimulatedBatch) -> MetricResult:
+    """TLC: 1 or 0 per proposal, with the first step touching a red light and that light's token."""
+    coords, observation = batch.footprint.coords, batch.context.observation  # (N, T, 5, 2); red lights (T_obs ≥ T, R)
     N, T = coords.shape[:2]
     first = np.full(N, np.inf)
     token = np.full(N, -1, dtype=np.int64)
     if not len(observation.red_light_tokens):
-        return TlcResult(np.ones(N), first, token)
+        return MetricResult(np.ones(N), first, np.full(N, "", dtype=object))
     corners = coords[:, :, :CENTER]  # (N, T, 4, 2) ring FL RL RR FR
     cx, cy = coords[:, :, CENTER, 0], coords[:, :, CENTER, 1]  # (N, T)
     present = observation.red_light_present[:T]  # (T, R)
@@ -58,4 +49,5 @@ def traffic_light_compliance(coords: np.ndarray, observation: Observation) -> Tl
         n, t, earlier = n[order], t[order], earlier[order]
         first[n[earlier]] = t[earlier]
         token[n[earlier]] = r
-    return TlcResult(np.where(np.isfinite(first), 0.0, 1.0), first, token)
+    names = np.append(observation.red_light_tokens.astype(object), "")
+    return MetricResult(np.where(np.isfinite(first), 0.0, 1.0), first, names[token])

@@ -8,43 +8,40 @@ without ignoring the token.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from clear_data.errors import ShapeError
 from clear_data.geometry import polygon_centroid
 from clear_data.pdm.config import HEADING, VX, VY, X, Y
-from clear_data.pdm.scoring.metrics.collision import (AHEAD_RAD, BEHIND_RAD, ObjectBoxes, boxes_overlap, first_per_group,
-                                              near_pairs, relative_angle)
-from clear_data.pdm.scoring.footprint import EgoFootprint
-from clear_data.pdm.records import Observation
+from clear_data.pdm.scoring.batch import MetricResult, SimulatedBatch
+from clear_data.pdm.scoring.boxes import (
+    AHEAD_RAD,
+    BEHIND_RAD,
+    boxes_overlap,
+    first_per_group,
+    near_pairs,
+    relative_angle,
+)
 
 FUTURE_STEPS = (0, 3, 6, 9)  # np.arange(0, int(1.0 / 0.1), 3)
 
 
-@dataclass(frozen=True)
-class TtcResult:
-    ttc: np.ndarray  # (N,) 1.0 or 0.0
-    time_idx: np.ndarray  # (N,) float: first violation step, inf if none
+def time_to_collision(batch: SimulatedBatch, lookahead_within_horizon: bool = False) -> MetricResult:
+    """TTC: 1 or 0 per proposal, with the step of the first violation.
 
-
-def time_to_collision(states: np.ndarray, ego: EgoFootprint, obs: Observation, boxes: ObjectBoxes, nc_pairs,
-                      multiple_lanes: np.ndarray, non_drivable: np.ndarray, in_intersection: np.ndarray,
-                      stopped_speed: float = 5e-3, interval_s: float = 0.1, future_steps=FUTURE_STEPS,
-                      num_eval_steps: int | None = None) -> TtcResult:
-    """TTC over proposals.  states (N, T, 11), flags (N, T); ``nc_pairs`` = the unshifted overlaps found for NC.
-
-    ``num_eval_steps``: steps t evaluated (v1: all T; v2: T − max(future_steps)).
+    ``lookahead_within_horizon`` (v2): steps t stop at T − 1 − max look-ahead, so every queried
+    map exists (t ≤ 31 for 41 maps); v1 evaluates all T steps against its 51 maps.
     """
+    states, ego, obs, boxes = batch.states, batch.footprint, batch.context.observation, batch.boxes
+    future_steps = FUTURE_STEPS
     N, T = states.shape[:2]
-    T_eval = T if num_eval_steps is None else int(num_eval_steps)
+    T_eval = T - max(future_steps) if lookahead_within_horizon else T
     if T_eval - 1 + max(future_steps) >= obs.num_steps:
         raise ShapeError(f"TTC: step {T_eval - 1} + {max(future_steps)} needs {T_eval + max(future_steps)} maps, "
                          f"the observation has {obs.num_steps}")
     speed = np.hypot(states[..., VX], states[..., VY])  # (N, T)
     vx, vy = ego.cos * speed, ego.sin * speed  # (N, T) dxy_per_s (ego.cos = np.cos(heading))
-    moving = speed >= stopped_speed
+    moving = speed >= batch.scorer.stopped_speed_threshold_mps
     movers = np.flatnonzero(moving[:, :T_eval].any(axis=1))  # proposals with any step to evaluate
     rows = slice(None) if len(movers) == N else movers
     A = obs.tokens.shape[0]
@@ -58,12 +55,12 @@ def time_to_collision(states: np.ndarray, ego: EgoFootprint, obs: Observation, b
     for fi in [0] + sorted(range(1, len(future_steps)), key=lambda i: -future_steps[i]):
         f = future_steps[fi]
         if f == 0:
-            n, t, a = nc_pairs
+            n, t, a = batch.pairs
             sel = (t < T_eval) & np.take(moving, n * T + t)
             n, t, a = n[sel], t[sel], a[sel]
             np.minimum.at(limit, n * A + a, t - 1)
         else:
-            delta_t = float(f) * interval_s
+            delta_t = float(f) * batch.sampling.interval_s
             shift = (vx * delta_t, vy * delta_t)  # (N, T) each; rows ≥ T_eval unused
             ex = (ego.cx[rows, :T_eval] + shift[0][rows, :T_eval])
             ey = (ego.cy[rows, :T_eval] + shift[1][rows, :T_eval])
@@ -81,10 +78,10 @@ def time_to_collision(states: np.ndarray, ego: EgoFootprint, obs: Observation, b
     n, t, fi, a = n[first], t[first], fi[first], a[first]
     j = t + np.asarray(future_steps, dtype=np.int64)[fi]
     angle = relative_angle(states[n, t][:, [X, Y, HEADING]], polygon_centroid(boxes.corners[j, a]))
-    risky_area = multiple_lanes[n, t] | non_drivable[n, t] | in_intersection[n, t]
+    risky_area = batch.areas.multiple_lanes[n, t] | batch.areas.non_drivable[n, t] | batch.rear_axle_in_intersection[n, t]
     violation = (angle < AHEAD_RAD) | (risky_area & ~(angle > BEHIND_RAD))
     ttc = np.ones(N)
     ttc[n[violation]] = 0.0
-    time_idx = np.full(N, np.inf)
-    np.minimum.at(time_idx, n[violation], t[violation].astype(np.float64))
-    return TtcResult(ttc, time_idx)
+    step = np.full(N, np.inf)
+    np.minimum.at(step, n[violation], t[violation].astype(np.float64))
+    return MetricResult(ttc, step)
