@@ -1,3 +1,3 @@
 """clear-data: NAVSIM logs → scored, queryable training tables for the CLEAR planner."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -41,8 +41,8 @@ class CandidateError(ClearDataError):
 
     def __init__(self, message: str, rows: list[str]):
         self.rows = rows
-        shown = "\n  ".join(rows[:20]) + ("\n  …" if len(rows) > 20 else "")
-        super().__init__(f"{message} ({len(rows)} rows):\n  {shown}")
+        shown = "; ".join(rows[:5]) + ("; …" if len(rows) > 5 else "")
+        super().__init__(f"{message} ({len(rows)}: {shown})")
 
 
 class SceneError(ClearDataError):
@@ -55,3 +55,7 @@ class SceneError(ClearDataError):
 
 class ConfigError(ClearDataError):
     """A configuration value or mode argument is invalid (names the field and the bad value)."""
+
+
+class QueryError(ClearDataError):
+    """An SQL query over a dataset is not valid (names the first line of duckdb's message and the views)."""

@@ -56,25 +56,16 @@ def baseline_candidates(dataset: Dataset, path: Path) -> pa.Table:
 def run(config: DemoConfig) -> int:
     import polars as pl
 
-    from pipelines import (
-        ingest,
-        metric_cache,
-        pca,
-        pools,
-        positives,
-        score,
-        synth,
-        vocabulary,
-    )
+    from pipelines import ingest, metric_cache, pca, pools, positives, score, synth, vocabulary
 
     start = time.perf_counter()
     out = Path(config.out)
     world, dataset_dir = out / "world", out / "dataset"
     print(synth.run(synth.SynthConfig(out=world, logs=config.logs, seed=config.seed)))
     summary = ingest.run(ingest.IngestConfig(world / "navsim_logs", world / "maps", dataset_dir, workers=config.workers))
-    print(summary.render(ingest.LOG_TABLES))
-    if summary.failed:
-        return 1
+    print(summary.render())
+    if summary.exit_code:
+        return summary.exit_code
     dataset = Dataset(dataset_dir)
     cache = metric_cache.run(metric_cache.MetricCacheConfig(dataset_dir, workers=config.workers))
     print(cache.render(["metric_cache_v1", "failures"]))
@@ -82,7 +73,7 @@ def run(config: DemoConfig) -> int:
     candidates = out / "baselines.parquet"
     baseline_candidates(dataset, candidates)
     scores = score.run(score.ScoreConfig(candidates, out / "baseline_scores.parquet", dataset=dataset_dir, workers=config.workers))
-    frame = pl.from_arrow(scores).with_columns(
+    frame = pl.from_arrow(scores.table).with_columns(
         pl.when(pl.col("candidate_id") == 0).then(pl.lit("expert")).otherwise(pl.lit("constant_velocity")).alias("agent"))
     print("\nPDMS (NAVSIM v1.1) of the expert and a constant-velocity agent, mean over scenes:")
     print(frame.group_by("agent").agg(pl.len().alias("scenes"), *[pl.col(c).mean().round(3) for c in PDMS.columns])
@@ -98,6 +89,9 @@ def run(config: DemoConfig) -> int:
         print(pl.from_arrow(query(dataset, sql)))
     if summary.exit_code:
         return summary.exit_code
-    print(f"\ndemo finished in {time.perf_counter() - start:.1f} s; dataset at {dataset_dir}")
-    print(f"try: clear-data info --dataset {dataset_dir}")
+    print(f"\ndemo finished in {time.perf_counter() - start:.1f} s")
+    print(f"  world (NAVSIM logs, nuPlan maps):  {world}")
+    print(f"  dataset (parquet tables):          {dataset_dir}   → clear-data info --dataset {dataset_dir}")
+    print(f"  figures (pools_*.png, bev_*.png):  {out / 'figures'}")
+    print(f"  baseline scores:                   {out / 'baseline_scores.parquet'}")
     return 0

@@ -2,33 +2,24 @@
 
 Held-out scenes are chosen by a hash of their token (``heldout_fraction`` of them), so the split
 is stable across reruns, machines and sharding; the basis never sees them and their
-reconstruction errors are stored beside it.
+reconstruction errors are stored beside it. Its inputs are every ingested log of the splits.
 """
 
 from __future__ import annotations
 
-import hashlib
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import numpy as np
-import pyarrow as pa
-
-from clear_data.errors import NoDataError, ShapeError
-from clear_data.tables import Dataset
-from clear_data.tables.codecs import list_array_to_numpy
+from clear_data import __version__
+from clear_data.errors import ConfigError, NoDataError
+from clear_data.navsim.stage import INGEST
+from clear_data.tables import Dataset, digest_json
+from clear_data.tables.splits import heldout_mask
 from clear_data.trajectory.experts import read_expert_futures
-from clear_data.trajectory.pca import (
-    DEFAULT_HEADING_SCALE_M,
-    PcaBasis,
-    ReconstructionErrors,
-    fit_pca,
-    reconstruction_errors,
-)
-
-TABLE = "pca_basis"
-SHARD = "basis"
+from clear_data.trajectory.pca import DEFAULT_HEADING_SCALE_M, ReconstructionErrors, fit_pca, reconstruction_errors
+from clear_data.trajectory.tables import PCA, PCA_SHARD, basis_table
+from pipelines.metric_cache import log_shards
 
 
 @dataclass(frozen=True)
@@ -40,6 +31,14 @@ class PcaConfig:
     heading_scale_m: float = DEFAULT_HEADING_SCALE_M
     heldout_fraction: float = 0.1
 
+    def __post_init__(self) -> None:
+        if not 0.0 < self.variance_target <= 1.0:
+            raise ConfigError(f"--variance-target must be in (0, 1], got {self.variance_target}")
+        if self.n_components is not None and self.n_components < 1:
+            raise ConfigError(f"--components must be >= 1, got {self.n_components}")
+        if not 0.0 <= self.heldout_fraction < 1.0:
+            raise ConfigError(f"--heldout-fraction must be in [0, 1), got {self.heldout_fraction}")
+
 
 @dataclass(frozen=True)
 class PcaSummary:
@@ -47,12 +46,14 @@ class PcaSummary:
     explained: float
     n_train: int
     n_heldout: int
-    train: ReconstructionErrors
-    heldout: ReconstructionErrors
+    train: ReconstructionErrors | None
+    heldout: ReconstructionErrors | None
     seconds: float
 
     def render(self) -> str:
         h, t = self.heldout, self.train
+        if h is None:
+            return f"pca: {self.n_components} components already fitted for these inputs"
         return (f"pca: {self.n_components} components explain {100 * self.explained:.3f}% of the variance "
                 f"({self.n_train} train / {self.n_heldout} held-out scenes, {self.seconds:.1f} s)\n"
                 f"  held-out waypoint error mean {h.mean_waypoint_m:.3f} m, max {h.max_waypoint_m:.3f} m; "
@@ -60,61 +61,17 @@ class PcaSummary:
                 f"  train waypoint error mean {t.mean_waypoint_m:.3f} m, max {t.max_waypoint_m:.3f} m")
 
 
-def heldout_mask(tokens, fraction: float) -> np.ndarray:
-    """(N,) bool: a scene is held out when the first 8 bytes of sha256(token) fall below ``fraction``."""
-    if not 0.0 <= fraction < 1.0:
-        raise ShapeError(f"pca: heldout_fraction must be in [0, 1), got {fraction}")
-    digests = np.array([int.from_bytes(hashlib.sha256(str(t).encode()).digest()[:8], "big") for t in tokens], dtype=np.uint64)
-    return digests < np.uint64(int(fraction * 2**64)) if len(tokens) else np.zeros(0, dtype=bool)
-
-
-def basis_table(basis: PcaBasis, splits: list[str], variance_target: float | None, n_train: int, n_heldout: int,
-                train: ReconstructionErrors, heldout: ReconstructionErrors) -> pa.Table:
-    return pa.table({
-        "splits": pa.array([splits], type=pa.list_(pa.string())),
-        "num_poses": pa.array([basis.num_poses], type=pa.int64()),
-        "heading_scale_m": pa.array([basis.heading_scale_m]),
-        "variance_target": pa.array([variance_target], type=pa.float64()),
-        "n_components": pa.array([basis.n_components], type=pa.int64()),
-        "mean": pa.array([basis.mean.tolist()], type=pa.list_(pa.float64())),
-        "components": pa.array([basis.components.tolist()], type=pa.list_(pa.list_(pa.float64()))),
-        "explained_variance": pa.array([basis.explained_variance.tolist()], type=pa.list_(pa.float64())),
-        "explained_variance_ratio": pa.array([basis.explained_variance_ratio.tolist()], type=pa.list_(pa.float64())),
-        "n_train": pa.array([n_train], type=pa.int64()),
-        "n_heldout": pa.array([n_heldout], type=pa.int64()),
-        "train_mean_waypoint_error_m": pa.array([train.mean_waypoint_m]),
-        "train_max_waypoint_error_m": pa.array([train.max_waypoint_m]),
-        "heldout_mean_waypoint_error_m": pa.array([heldout.mean_waypoint_m]),
-        "heldout_max_waypoint_error_m": pa.array([heldout.max_waypoint_m]),
-        "heldout_mean_heading_error_deg": pa.array([heldout.mean_heading_deg]),
-        "heldout_max_heading_error_deg": pa.array([heldout.max_heading_deg]),
-    })
-
-
-def load_basis(dataset: Dataset) -> PcaBasis:
-    """The stored basis, as the decoder will use it."""
-    table = dataset.read(TABLE)
-    if table.num_rows != 1:
-        raise NoDataError(f"{dataset.root}: table {TABLE!r} holds {table.num_rows} rows, expected 1 (rerun `clear-data pca`)")
-    t = table.column("num_poses")[0].as_py()
-    d = 3 * t
-
-    def vector(name: str) -> np.ndarray:
-        return table.column(name).combine_chunks().flatten().to_numpy(zero_copy_only=False)
-
-    return PcaBasis(
-        mean=vector("mean"),
-        components=list_array_to_numpy(table.column("components").combine_chunks().flatten(), (d,), "pca_basis.components"),
-        explained_variance=vector("explained_variance"),
-        explained_variance_ratio=vector("explained_variance_ratio"),
-        heading_scale_m=table.column("heading_scale_m")[0].as_py(),
-        num_poses=t,
-    )
-
-
 def run(config: PcaConfig) -> PcaSummary:
     start = time.perf_counter()
     dataset = Dataset(config.dataset)
+    logs = {log: split for log, (split, _) in log_shards(dataset).items() if config.splits is None or split in config.splits}
+    inputs = {"config": digest_json({**asdict(config), "dataset": None}), "code": __version__}
+    for log in sorted(logs):
+        inputs.update(dataset.upstream(INGEST.name, log, INGEST.command))
+    if dataset.is_current(PCA.name, PCA_SHARD, inputs):
+        marker = dataset.marker(PCA.name, PCA_SHARD)
+        return PcaSummary(marker.extra["n_components"], marker.extra["explained"], marker.extra["n_train"],
+                          marker.extra["n_heldout"], None, None, 0.0)
     experts = read_expert_futures(dataset, config.splits)
     held = heldout_mask(experts.scene_token, config.heldout_fraction)
     train, test = experts.take(~held), experts.take(held)
@@ -125,10 +82,11 @@ def run(config: PcaConfig) -> PcaSummary:
     train_err = reconstruction_errors(train.poses, basis)
     test_err = reconstruction_errors(test.poses, basis)
     splits = sorted(set(experts.split.tolist()))
-    table = basis_table(basis, splits, target, len(train), len(test), train_err, test_err)
-    file = dataset.write_shard(TABLE, table, SHARD)
-    record = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items() if k != "dataset"}
-    record.update(n_components=basis.n_components, n_train=len(train), n_heldout=len(test), file=file.path, sha256=file.sha256)
-    dataset.update_manifest("pca", record)
-    return PcaSummary(basis.n_components, float(basis.explained_variance_ratio.sum()), len(train), len(test),
-                      train_err, test_err, time.perf_counter() - start)
+    writer = dataset.begin(PCA.name, PCA_SHARD)
+    writer.write("pca_basis", basis_table(basis, splits, target, len(train), len(test), train_err, test_err), name=PCA_SHARD)
+    explained = float(basis.explained_variance_ratio.sum())
+    writer.commit(inputs, {"n_components": basis.n_components, "explained": explained, "n_train": len(train),
+                           "n_heldout": len(test)})
+    dataset.update_manifest(PCA.name, {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()
+                                       if k != "dataset"} | {"n_components": basis.n_components})
+    return PcaSummary(basis.n_components, explained, len(train), len(test), train_err, test_err, time.perf_counter() - start)

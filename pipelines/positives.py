@@ -1,10 +1,10 @@
 """Positives stage: per scene the geometrically feasible vocabulary entries, spread by farthest-point
 sampling → tables ``positives`` and ``positive_sets`` (one shard per log).
 
-Needs ingest (``scenes``), the v1 metric cache and a vocabulary. A shard is complete when its
-done marker exists and records the same vocabulary content, P, seed and thresholds; any change
-redoes it. Scenes without a metric cache go to ``failures`` (stage ``positives``) and the shard
-still completes; a log whose metric cache has not finished fails the shard (retried on rerun).
+Inputs of a log's shard: its ingest shard, its metric cache and the vocabulary (by content), plus
+P, the seed and the gates; any change redoes it. The gates are scored with whichever metric the
+dataset has a cache for (``pdms`` when both; ``metric`` forces one). Scenes without a metric
+cache go to ``failures`` (stage ``positives``) and the shard still completes.
 """
 
 from __future__ import annotations
@@ -16,51 +16,39 @@ from pathlib import Path
 import numpy as np
 import pyarrow.compute as pc
 
-from clear_data.errors import ClearDataError, NoDataError, SceneError
-from clear_data.jobs import (
-    JobSummary,
-    SceneFailure,
-    ShardResult,
-    failures_table,
-    run_shards,
-)
+from clear_data import __version__
+from clear_data.errors import ClearDataError, ConfigError, NoDataError, SceneError
+from clear_data.jobs import JobSummary, SceneFailure, ShardResult, failures_table, plan_inputs, run_shards
+from clear_data.navsim.stage import INGEST
 from clear_data.pdm.cache.table import caches_from_table
 from clear_data.pdm.scoring.batch import scoring_context
-from clear_data.pdm.versions import PDMS
+from clear_data.pdm.versions import METRICS, MetricVersion, metric_version
 from clear_data.positives.config import AdmissionThresholds, SelectionConfig
-from clear_data.positives.inputs import (
-    choose_vocabulary_size,
-    read_log_experts,
-    read_vocabulary,
-    vocabulary_digest,
-)
 from clear_data.positives.select import select_positives
-from clear_data.positives.table import (
-    SETS_TABLE,
-    STAGE,
-    TABLE,
-    load_positives,
-    positive_sets_table,
-    positives_table,
-)
-from clear_data.tables import Dataset
+from clear_data.positives.table import SETS_TABLE, STAGE, TABLE, positive_sets_table, positives_table
+from clear_data.tables import Dataset, digest_json
+from clear_data.trajectory.experts import read_log_experts
+from clear_data.trajectory.tables import VOCABULARY, choose_vocabulary_size, read_vocabulary, vocabulary_shard
 from pipelines.metric_cache import log_shards
-
-CACHE_TABLE = PDMS.cache_table
-
-__all__ = ["PositivesConfig", "PositivesSummary", "load_positives", "positives_log", "run"]
 
 
 @dataclass(frozen=True)
 class PositivesConfig:
     dataset: Path
-    vocabulary_size: int | None = None  # K; None = the largest vocabulary partition present
+    vocabulary_size: int | None = None  # K; None = the largest vocabulary present
     max_positives: int = 32  # P
     workers: int = 1
     seed: int = 0
     progress: bool = True
     thresholds: AdmissionThresholds = field(default_factory=AdmissionThresholds)
+    metric: str | None = None  # pdms | epdms; None = the metric whose cache exists (pdms when both)
     logs: frozenset[str] | None = None  # only these log shards (None = all)
+
+    def __post_init__(self) -> None:
+        if self.workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {self.workers}")
+        if self.metric is not None:
+            metric_version(self.metric)
 
     def selection(self) -> SelectionConfig:
         return SelectionConfig(self.max_positives, self.seed, self.thresholds)
@@ -69,6 +57,7 @@ class PositivesConfig:
 @dataclass(frozen=True)
 class PositivesSummary:
     jobs: JobSummary
+    metric: str
     vocabulary_size: int
     max_positives: int
     scenes: int  # scenes with a positive set (all selected logs, including ones already complete)
@@ -76,86 +65,98 @@ class PositivesSummary:
     min_kept: int
     share_fewer_than_max: float
     flagged: int  # scenes with no feasible entry
-    failed_scenes: int  # failures rows (stage positives): no metric cache, or a named error while selecting
+    failed_scenes: int  # failures rows (stage positives)
     scenes_computed: int  # scenes scored in this run
     seconds_per_scene: float  # wall time of the computed shards / their scenes (NaN if none)
 
     @property
-    def failed(self) -> list[ShardResult]:
+    def failed(self):
         return self.jobs.failed
 
+    @property
+    def exit_code(self) -> int:
+        return 1 if self.jobs.failed or self.failed_scenes else 0
+
     def render(self) -> str:
-        lines = [self.jobs.render([TABLE, SETS_TABLE, "failures"]),
-                 f"positives: K={self.vocabulary_size}, P={self.max_positives}: {self.scenes} scenes, "
-                 f"{self.mean_kept:.1f} positives per scene (min {self.min_kept}), "
-                 f"{100 * self.share_fewer_than_max:.1f}% of scenes with fewer than {self.max_positives}, "
-                 f"{self.flagged} flagged with no feasible entry, {self.failed_scenes} failed (table failures, stage {STAGE})"]
+        lines = [self.jobs.render([TABLE, SETS_TABLE, "failures"])]
+        if self.scenes:
+            lines.append(f"positives ({self.metric} gates): K={self.vocabulary_size}, P={self.max_positives}: {self.scenes} scenes, "
+                         f"{self.mean_kept:.1f} positives per scene (min {self.min_kept}), "
+                         f"{100 * self.share_fewer_than_max:.1f}% of scenes with fewer than {self.max_positives}, "
+                         f"{self.flagged} flagged with no feasible entry")
+        else:
+            lines.append("positives: no scene has a positive set yet")
+        if self.failed_scenes:
+            lines.append(f"  {self.failed_scenes} scenes failed (table failures, stage {STAGE.name})")
         if self.scenes_computed:
             lines.append(f"  {self.scenes_computed} scenes computed, {self.seconds_per_scene:.2f} s per scene")
         return "\n".join(lines)
 
 
-def _fingerprint(vocab_size: int, digest: str, selection: SelectionConfig) -> dict:
-    return {"vocabulary_size": vocab_size, "vocabulary_sha256": digest, "max_positives": selection.max_positives,
-            "seed": selection.seed, "thresholds": asdict(selection.thresholds), "metric": PDMS.name}
+def choose_metric(dataset: Dataset, metric: str | None) -> MetricVersion:
+    """The requested version if its cache exists, else the first version (pdms, epdms) with a complete cache."""
+    candidates = [metric_version(metric)] if metric else list(METRICS.values())
+    for version in candidates:
+        if dataset.markers(version.cache_table):
+            return version
+    wanted = " or ".join(f"`{v.cache_stage.command}`" for v in candidates)
+    raise NoDataError(f"{dataset.root}: positives need a metric cache; run {wanted} first")
 
 
-def _complete(dataset: Dataset, shard: str, fingerprint: dict) -> bool:
-    record = dataset.done_record(STAGE, shard)
-    return record is not None and record.get("config") == fingerprint
-
-
-def positives_log(shard: str, dataset: Dataset, split: str, vocab_size: int, selection: SelectionConfig) -> ShardResult:
-    """Positive sets of one log's scenes, written with their done marker."""
-    vocabulary = read_vocabulary(dataset, vocab_size)
-    fingerprint = _fingerprint(vocab_size, vocabulary_digest(vocabulary), selection)
-    if _complete(dataset, shard, fingerprint):
-        return ShardResult(shard, "skipped")
-    cache_done = dataset.done_record(CACHE_TABLE, shard)
-    if cache_done is None:
-        raise NoDataError(f"log {shard}: metric cache not complete; run `clear-data metric-cache` first")
+def positives_log(shard: str, root: Path, split: str, version_name: str, vocab_size: int, selection: SelectionConfig,
+                  inputs: dict, progress) -> ShardResult:
+    """Positive sets of one log's scenes, committed with its marker."""
+    dataset = Dataset(root)
+    version = metric_version(version_name)
     start = time.perf_counter()
+    vocabulary = read_vocabulary(dataset, vocab_size)
     experts = read_log_experts(dataset, split, shard)
-    has_cache = any(f["table"] == CACHE_TABLE for f in cache_done["files"])
-    caches = {c.scene_token: c for c in caches_from_table(dataset.read_shard(CACHE_TABLE, shard, {"split": split}))} if has_cache else {}
+    cache_marker = dataset.marker(version.cache_table, shard)
+    has_cache = any(f.table == version.cache_table for f in cache_marker.files)
+    caches = ({c.scene_token: c for c in caches_from_table(dataset.read_shard(version.cache_table, shard, {"split": split}))}
+              if has_cache else {})
     sets, failures = [], []
     for token in sorted(experts):  # per scene: one batched scoring call of K + 1 trajectories
         cache = caches.get(token)
         if cache is None:
-            failures.append(SceneFailure(token, SceneError(token, f"no {CACHE_TABLE} row (see failures, stage {CACHE_TABLE})")))
-            continue
-        poses, maneuver = experts[token]
-        try:
-            sets.append(select_positives(cache, vocabulary, poses, maneuver, selection, PDMS, scoring_context(cache)))
-        except ClearDataError as exc:  # e.g. a non-finite expert future: recorded, the log goes on
-            failures.append(SceneFailure(token, exc))
-    files = [dataset.write_shard(TABLE, positives_table(sets), shard, {"split": split}),
-             dataset.write_shard(SETS_TABLE, positive_sets_table(sets), shard, {"split": split}),
-             dataset.write_shard("failures", failures_table(shard, failures), shard, {"stage": STAGE})]
-    dataset.mark_done(STAGE, shard, files, {"config": fingerprint})
+            error = SceneError(token, f"no {version.cache_table} row (see failures, stage {version.cache_table})")
+            failures.append(SceneFailure(token, error))
+        else:
+            poses, maneuver = experts[token]
+            try:
+                sets.append(select_positives(cache, vocabulary, poses, maneuver, selection, version, scoring_context(cache)))
+            except ClearDataError as exc:  # e.g. a non-finite expert future: recorded, the log goes on
+                failures.append(SceneFailure(token, exc))
+        progress(1)
+    writer = dataset.begin(STAGE.name, shard)
+    files = [writer.write(TABLE, positives_table(sets), {"split": split}),
+             writer.write(SETS_TABLE, positive_sets_table(sets), {"split": split}),
+             writer.write("failures", failures_table(shard, failures), {"stage": STAGE.name})]
+    writer.commit(inputs, {"scenes": len(sets), "failed": len(failures), "metric": version.name})
     return ShardResult(shard, "done", rows={TABLE: files[0].rows, SETS_TABLE: len(sets), "failures": len(failures)},
                        extra={"scenes": len(sets), "compute_seconds": time.perf_counter() - start})
 
 
-def _dispatch(shard, root, splits, vocab_size, selection):
-    return positives_log(shard, Dataset(root), splits[shard], vocab_size, selection)
+def _dispatch(shard, root, logs, version_name, vocab_size, selection, inputs, progress):
+    return positives_log(shard, root, logs[shard][0], version_name, vocab_size, selection, inputs[shard], progress)
 
 
-def _summary(dataset: Dataset, jobs: JobSummary, shards: list[str], splits: dict[str, str], vocab_size: int,
+def _summary(dataset: Dataset, jobs: JobSummary, shards: list[str], logs: dict, version: MetricVersion, vocab_size: int,
              max_positives: int) -> PositivesSummary:
-    done = [s for s in shards if s not in {r.shard for r in jobs.failed}]
     kept, flagged, failed = [], 0, 0
-    for shard in done:
-        sets = dataset.read_shard(SETS_TABLE, shard, {"split": splits[shard]}, columns=["kept", "no_feasible"])
+    for shard in shards:
+        if dataset.marker(STAGE.name, shard) is None:
+            continue
+        sets = dataset.read_shard(SETS_TABLE, shard, {"split": logs[shard][0]}, columns=["kept", "no_feasible"])
         kept.append(sets.column("kept").to_numpy())
         flagged += int(pc.sum(sets.column("no_feasible")).as_py() or 0)
-        failed += dataset.read_shard("failures", shard, {"stage": STAGE}, columns=["scene_token"]).num_rows
+        failed += dataset.read_shard("failures", shard, {"stage": STAGE.name}, columns=["scene_token"]).num_rows
     kept = np.concatenate(kept) if kept else np.zeros(0, np.int64)
-    computed = [r for r in jobs.results if r.status == "done"]
+    computed = jobs.done
     scenes_computed = sum(r.extra.get("scenes", 0) for r in computed)
     seconds = sum(r.seconds for r in computed)
     return PositivesSummary(
-        jobs, vocab_size, max_positives, len(kept),
+        jobs, version.name, vocab_size, max_positives, len(kept),
         float(kept.mean()) if len(kept) else float("nan"), int(kept.min()) if len(kept) else 0,
         float((kept < max_positives).mean()) if len(kept) else float("nan"), flagged, failed, scenes_computed,
         seconds / scenes_computed if scenes_computed else float("nan"))
@@ -165,15 +166,21 @@ def run(config: PositivesConfig) -> PositivesSummary:
     dataset = Dataset(config.dataset)
     selection = config.selection()
     vocab_size = choose_vocabulary_size(dataset, config.vocabulary_size)
-    vocabulary = read_vocabulary(dataset, vocab_size)
-    fingerprint = _fingerprint(vocab_size, vocabulary_digest(vocabulary), selection)
-    splits = log_shards(dataset)
-    if not splits:
-        raise NoDataError(f"{dataset.root}: no scenes shards; run `clear-data ingest` first")
-    shards = sorted(s for s in splits if config.logs is None or s in config.logs)
-    jobs = run_shards(STAGE, _dispatch, shards, dataset.root, splits, vocab_size, selection,
-                      workers=config.workers, unit="log", progress=config.progress,
-                      complete=lambda s: _complete(dataset, s, fingerprint))
-    record = {**fingerprint, "failed": {r.shard: r.error for r in jobs.failed}}
-    dataset.update_manifest(STAGE, record)
-    return _summary(dataset, jobs, shards, splits, vocab_size, config.max_positives)
+    version = choose_metric(dataset, config.metric)
+    logs = log_shards(dataset)
+    if not logs:
+        raise NoDataError(f"{dataset.root}: no ingested logs with scenes; run `{INGEST.command}` first")
+    shards = sorted(s for s in logs if config.logs is None or s in config.logs)
+    vocabulary = dataset.upstream(VOCABULARY.name, vocabulary_shard(vocab_size), VOCABULARY.command)
+    settings = digest_json({"metric": version.name, "selection": asdict(selection)})
+    inputs, blocked = plan_inputs(shards, lambda s: {
+        **dataset.upstream(INGEST.name, s, INGEST.command),
+        **dataset.upstream(version.cache_table, s, version.cache_stage.command),
+        **vocabulary, "config": settings, "code": __version__})
+    weights = {s: dataset.marker(INGEST.name, s).extra.get("scenes", 1) for s in shards}
+    jobs = run_shards(STAGE.name, _dispatch, shards, dataset.root, logs, version.name, vocab_size, selection, inputs,
+                      workers=config.workers, unit="scene", weights=weights, progress=config.progress, blocked=blocked,
+                      complete=lambda s: dataset.is_current(STAGE.name, s, inputs[s]))
+    dataset.update_manifest(STAGE.name, {"metric": version.name, "vocabulary_size": vocab_size, **asdict(selection),
+                                         "failed": {r.shard: r.error for r in jobs.failed}})
+    return _summary(dataset, jobs, shards, logs, version, vocab_size, config.max_positives)

@@ -9,6 +9,7 @@ atomically, validated against its declared schema. Malformed input fails before 
 from __future__ import annotations
 
 import hashlib
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,17 +20,8 @@ import pyarrow.dataset as ds
 from clear_data.errors import ConfigError, NoDataError
 from clear_data.jobs import parallel_map
 from clear_data.pdm.cache.table import caches_from_table
-from clear_data.pdm.scoring.candidates import (
-    Candidates,
-    check_known_scenes,
-    read_candidates,
-)
-from clear_data.pdm.scoring.evaluate import (
-    CandidateScores,
-    previous_frame,
-    score_candidates,
-    with_extended_comfort,
-)
+from clear_data.pdm.scoring.candidates import Candidates, check_known_scenes, read_candidates
+from clear_data.pdm.scoring.evaluate import CandidateScores, previous_frame, score_candidates, with_extended_comfort
 from clear_data.pdm.scoring.table import scores_table
 from clear_data.pdm.versions import metric_version
 from clear_data.tables import Dataset, write_parquet
@@ -65,17 +57,44 @@ def default_dataset_dir(config: ScoreConfig) -> Path:
     return Path(config.out).resolve().parent / ".clear_data_cache" / key
 
 
-def prepare_dataset(config: ScoreConfig) -> Dataset:
+def prepare_dataset(config: ScoreConfig) -> tuple[Dataset, str]:
+    """The dataset to score against, and a line saying where it is (the hidden cache when ingested here)."""
     if config.dataset is not None:
-        return Dataset(config.dataset)
+        return Dataset(config.dataset), f"dataset {config.dataset}"
     if config.navsim_logs is None or config.maps_root is None:
         raise NoDataError("score needs --navsim-logs and --maps-root, or --dataset")
     dataset = Dataset(default_dataset_dir(config))
     summary = ingest.run(ingest.IngestConfig(config.navsim_logs, config.maps_root, dataset.root,
                                              workers=config.workers, progress=config.progress))
-    if summary.failed:
-        print(summary.render())
-    return dataset
+    failed = f"; {len(summary.failed_logs)} logs failed to ingest" if summary.failed_logs else ""
+    return dataset, f"logs ingested into {dataset.root} (reused next time){failed}"
+
+
+@dataclass(frozen=True)
+class ScoreSummary:
+    table: pa.Table
+    out: Path
+    metric: str
+    where: str  # the dataset scored against
+    seconds: float
+
+    @property
+    def valid(self) -> np.ndarray:
+        return np.asarray(self.table.column("valid"))
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if self.valid.all() else 1
+
+    def render(self) -> str:
+        valid = self.valid
+        values = self.table.column(self.metric).to_numpy(zero_copy_only=False)
+        mean = f"{np.nanmean(values):.4f}" if valid.any() else "n/a"
+        lines = [f"score: {len(valid)} candidates, {int(valid.sum())} scored in {self.seconds:.1f} s, mean {self.metric} {mean} "
+                 f"→ {self.out}", f"  {self.where}"]
+        if not valid.all():
+            lines.append(f"  {int((~valid).sum())} candidates not scored: their scene failed (column error)")
+        return "\n".join(lines)
 
 
 @dataclass(frozen=True)
@@ -106,10 +125,11 @@ def _score_log(job: LogJob, root: Path, config: ScoreConfig) -> list[tuple[np.nd
     return [(rows, scores) for rows, scores, _ in scored.values()]
 
 
-def run(config: ScoreConfig) -> pa.Table:
+def run(config: ScoreConfig) -> ScoreSummary:
+    start = time.perf_counter()
     version = metric_version(config.metric)
     candidates = read_candidates(config.candidates)
-    dataset = prepare_dataset(config)
+    dataset, where = prepare_dataset(config)
     scenes = dataset.read("scenes", columns=["scene_token", "log_name", "split", "prev_scene_token"]).to_pylist()
     check_known_scenes(candidates, {s["scene_token"] for s in scenes}, str(config.candidates))
     wanted = set(candidates.scene_token.tolist())
@@ -134,4 +154,4 @@ def run(config: ScoreConfig) -> pa.Table:
     results = [item for chunk in per_log for item in chunk]
     table = scores_table(version, candidates, results, errors, str(config.out))
     write_parquet(table, Path(config.out))
-    return table
+    return ScoreSummary(table, Path(config.out), version.name, where, time.perf_counter() - start)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from clear_data.errors import ConfigError
 from clear_data.synth.bystanders import walk_lines
 from clear_data.synth.gpkg_writer import gpkg_path, write_gpkg, write_version_file
 from clear_data.synth.lanenet import build_lanenet
@@ -43,11 +44,11 @@ class SynthConfig:
 
     def __post_init__(self) -> None:
         if self.logs < 0:
-            raise ValueError(f"logs must be >= 0, got {self.logs}")
+            raise ConfigError(f"--logs must be >= 0, got {self.logs}")
         if self.workers < 1:
-            raise ValueError(f"workers must be >= 1, got {self.workers}")
+            raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         if self.frames < HISTORY + FUTURE:
-            raise ValueError(f"frames must be >= {HISTORY + FUTURE} (one NAVSIM scene window), got {self.frames}")
+            raise ConfigError(f"frames must be >= {HISTORY + FUTURE} (one NAVSIM scene window), got {self.frames}")
 
 
 @dataclass(frozen=True)

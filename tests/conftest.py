@@ -25,7 +25,7 @@ def _ingested(root: Path, out: Path):
     from pipelines.ingest import IngestConfig, run
 
     summary = run(IngestConfig(root / "navsim_logs", root / "maps", out, progress=False))
-    assert not summary.failed, summary.render()
+    assert summary.exit_code == 0, summary.render()
     return Dataset(out)
 
 
@@ -55,3 +55,24 @@ def world(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def world_dataset(world, tmp_path_factory):
     return _ingested(world, tmp_path_factory.mktemp("world_dataset"))
+
+
+def commit_metric_cache(dataset, version, log: str, caches) -> None:
+    """A (partial) metric cache of one log, committed as the metric-cache job commits its shards."""
+    from clear_data.pdm.cache.table import caches_to_table
+    from pipelines.metric_cache import cache_inputs, log_shards
+
+    split, location = log_shards(dataset)[log]
+    writer = dataset.begin(version.cache_table, log)
+    writer.write(version.cache_table, caches_to_table(caches, version.cache_table), {"split": split})
+    writer.commit(cache_inputs(dataset, version, log, location))
+
+
+def commit_vocabulary(dataset, vocab, speed0, size: int) -> None:
+    """A vocabulary table of ``size`` entries, committed as the vocabulary job commits it."""
+    from clear_data.trajectory.maneuvers import ManeuverConfig
+    from clear_data.trajectory.tables import VOCABULARY, vocabulary_shard, vocabulary_table
+
+    writer = dataset.begin(VOCABULARY.name, vocabulary_shard(size))
+    writer.write("vocabulary", vocabulary_table(vocab, speed0, ManeuverConfig())[0], {"size": str(size)}, "vocabulary")
+    writer.commit({"config": f"test vocabulary {size}"}, {"size": size})

@@ -17,11 +17,7 @@ from clear_data.maps.api import load_map_api
 from clear_data.pdm.cache.inputs import log_scene_inputs
 from clear_data.pdm.cache.table import caches_from_table, caches_to_table
 from clear_data.pdm.scoring.batch import scoring_context
-from clear_data.pdm.scoring.evaluate import (
-    previous_frame,
-    score_candidates,
-    with_extended_comfort,
-)
+from clear_data.pdm.scoring.evaluate import previous_frame, score_candidates, with_extended_comfort
 from clear_data.pdm.versions import EPDMS
 
 SPLIT = "synthetic"
@@ -165,7 +161,9 @@ def test_metric_cache_table_round_trip_scores_identically(caches, scored, set_a_
 
     tokens = ["f7b49fc99acbe8f8", "cbde2a0e65993ae3"]
     dataset = Dataset(tmp_path)
-    dataset.write_shard("metric_cache_v2", caches_to_table([caches[t][0] for t in tokens], "metric_cache_v2"), "log", {"split": SPLIT})
+    writer = dataset.begin("metric_cache_v2", "log")
+    writer.write("metric_cache_v2", caches_to_table([caches[t][0] for t in tokens], "metric_cache_v2"), {"split": SPLIT})
+    writer.commit({})
     back = caches_from_table(dataset.read_shard("metric_cache_v2", "log", {"split": SPLIT}))
     for token, cache in zip(tokens, back):
         _, poses, s, _ = scored[token]

@@ -21,26 +21,11 @@ from clear_data.pdm.cache.metric_cache import ORIGINAL, EgoPast, MetricCache
 from clear_data.pdm.cache.metric_cache_v2 import remove_initial_overlaps
 from clear_data.pdm.cache.observation import red_lights_from_status
 from clear_data.pdm.records import DrivableMap, EgoState, Observation
-from clear_data.pdm.scoring.aggregate import (
-    apply_human_filter,
-    ep_v2,
-    human_zero_metrics,
-)
+from clear_data.pdm.scoring.aggregate import apply_human_filter, ep_v2, human_zero_metrics
 from clear_data.pdm.scoring.batch import ScoringContext, SimulatedBatch, build_batch
-from clear_data.pdm.scoring.evaluate import (
-    PreviousFrame,
-    proposal_scores,
-    score_candidates,
-    with_extended_comfort,
-)
-from clear_data.pdm.scoring.metrics.extended_comfort import (
-    extended_comfort,
-    overlap_steps,
-)
-from clear_data.pdm.scoring.metrics.history_comfort import (
-    history_comfort,
-    history_states,
-)
+from clear_data.pdm.scoring.evaluate import PreviousFrame, proposal_scores, score_candidates, with_extended_comfort
+from clear_data.pdm.scoring.metrics.extended_comfort import extended_comfort, overlap_steps
+from clear_data.pdm.scoring.metrics.history_comfort import history_comfort, history_states
 from clear_data.pdm.scoring.metrics.lane_keeping import lane_keeping, longest_run
 from clear_data.pdm.scoring.metrics.traffic_light import traffic_light_compliance
 from clear_data.pdm.spatial.drivable import index_drivable_map

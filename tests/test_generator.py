@@ -1,5 +1,5 @@
 """The generator interface and drift-pca: shapes, determinism, the attraction rule at its extremes,
-the P = 0 fallback, diversity shrinking with α, the registry, the scheme grid and its seeds."""
+the P = 0 fallback, diversity shrinking with α, the progress bound, parameters, the scheme grid and its seeds."""
 
 from __future__ import annotations
 
@@ -9,21 +9,8 @@ import numpy as np
 import pytest
 
 from clear_data.errors import ConfigError, ShapeError
-from clear_data.pools import (
-    DriftPcaConfig,
-    DriftPcaGenerator,
-    GeneratorScene,
-    SchemeGrid,
-    build_generator,
-    scheme_geometry,
-    scheme_seed,
-)
-from clear_data.pools.generator import (
-    GENERATORS,
-    Generated,
-    GeneratorSpec,
-    register_generator,
-)
+from clear_data.pools import DriftPcaConfig, DriftPcaGenerator, OracleScene, SchemeGrid, scheme_geometry, scheme_seed
+from clear_data.pools.drift_pca import config_from
 from clear_data.pools.schemes import Scheme
 from clear_data.trajectory.kinematic import sample_trajectories
 from clear_data.trajectory.pca import decode, encode, fit_pca
@@ -38,7 +25,7 @@ def basis():
 def scene():
     poses = sample_trajectories(40, seed=5).poses
     moving = poses[np.abs(poses[:, -1, 0]) > 5.0]
-    return GeneratorScene("scene_a", moving[0], moving[1:9])
+    return OracleScene("scene_a", moving[0], moving[1:9])
 
 
 def _generator(basis, **cfg) -> DriftPcaGenerator:
@@ -86,7 +73,7 @@ def test_temperature_controls_the_soft_assignment(basis, scene):
 
 
 def test_no_positives_falls_back_to_the_jittered_expert(basis, scene):
-    bare = GeneratorScene("scene_b", scene.expert, np.zeros((0, 8, 3)))
+    bare = OracleScene("scene_b", scene.expert, np.zeros((0, 8, 3)))
     gen = _generator(basis)
     low, high = gen.generate(bare, 0.0, 64, seed=2), gen.generate(bare, 1.0, 64, seed=2)
     assert (low.anchor == -1).all() and (high.anchor == -1).all()
@@ -116,36 +103,32 @@ def test_bad_requests_raise_named_errors(basis, scene):
     with pytest.raises(ConfigError, match="temperature"):
         DriftPcaConfig(temperature=0.0)
     with pytest.raises(ShapeError, match="expert"):
-        GeneratorScene("x", np.zeros((7, 3)), np.zeros((0, 8, 3)))
+        OracleScene("x", np.zeros((7, 3)), np.zeros((0, 8, 3)))
 
 
-def test_registry_builds_by_name_and_rejects_unknowns(basis):
-    gen = build_generator("drift-pca", {"pca_basis": basis}, {"temperature": 2.0})
-    assert isinstance(gen, DriftPcaGenerator) and gen.config.temperature == 2.0
-    assert gen.describe()["pca_basis"] == build_generator("drift-pca", {"pca_basis": basis}).describe()["pca_basis"]
-    with pytest.raises(ConfigError, match="unknown generator"):
-        build_generator("nope", {})
+def test_parameters_come_from_the_config_table_and_unknowns_are_refused():
+    assert config_from({"temperature": 2}).temperature == 2.0
+    assert config_from({}) == DriftPcaConfig()
     with pytest.raises(ConfigError, match="unknown parameters"):
-        build_generator("drift-pca", {"pca_basis": basis}, {"temprature": 1.0})
-    with pytest.raises(ConfigError, match="needs resources"):
-        build_generator("drift-pca", {})
+        config_from({"temprature": 1.0})
+    from pipelines.pools import GENERATORS
 
-    class Straight:
-        name = "straight-test"
+    assert set(GENERATORS) >= {"drift-pca"}
 
-        def describe(self):
-            return {"generator": self.name}
 
-        def generate(self, scene, alpha, n, seed):
-            poses = np.zeros((n, 8, 3))
-            poses[:, :, 0] = np.arange(1, 9)
-            return Generated(poses, np.full(n, -1), np.zeros((n, 1)))
-
-    register_generator(GeneratorSpec("straight-test", (), lambda resources, params: Straight()))
-    try:
-        assert build_generator("straight-test", {}).generate(None, 0.0, 3, 0).poses.shape == (3, 8, 3)
-    finally:
-        GENERATORS.pop("straight-test")
+def test_candidates_stay_within_the_attractors_forward_span(basis):
+    """A scene whose attractors all stop: at α = 0 the noise would send candidates backwards."""
+    stop = np.zeros((8, 3))
+    stop[:, 0] = np.linspace(0.05, 0.4, 8)
+    creeping = np.stack([stop + [dx, dy, 0.0] for dx, dy in ((0.0, 0.2), (0.3, -0.2), (0.6, 0.0))])
+    scene = OracleScene("stopping", stop, creeping)
+    gen = _generator(basis, noise_max=0.5, progress_margin_m=1.0)
+    out = gen.generate(scene, 0.0, 512, seed=4)
+    final = out.poses[:, -1, 0]
+    span = decode(encode(np.concatenate([creeping, stop[None]]), basis), basis)[:, -1, 0]
+    assert final.min() >= span.min() - 1.0 - 1e-9 and final.max() <= span.max() + 1.0 + 1e-9
+    free = _generator(basis, noise_max=0.5, progress_margin_m=1e9).generate(scene, 0.0, 512, seed=4)
+    assert (free.poses[:, -1, 0] < span.min() - 1.0).any()  # without the bound some would reverse
 
 
 def test_default_grid_is_18_schemes_of_2016_candidates_cheapest_first():

@@ -115,18 +115,19 @@ def test_scenes_table_fields(world, world_dataset):
 def test_declared_schema_enforced_on_write_and_read(world_dataset, tmp_path):
     scenes = world_dataset.read("scenes")
     bad = scenes.drop_columns(["split"]).set_column(2, "log_name", pa.array(range(scenes.num_rows), pa.int64()))
+    writer = Dataset(tmp_path).begin("ingest", "x")
     with pytest.raises(SchemaError, match="log_name"):
-        Dataset(tmp_path).write_shard("scenes", bad, "x", {"split": "s"})
+        writer.write("scenes", bad, {"split": "s"})
     short = scenes.drop_columns(["split"]).select(list(range(5)))
     with pytest.raises(SchemaError, match="missing"):
-        Dataset(tmp_path).write_shard("scenes", short, "x", {"split": "s"})
+        writer.write("scenes", short, {"split": "s"})
     # a drifted shard on disk (extra column) is refused on read
     drifted = tmp_path / "drift"
     shutil.copytree(world_dataset.root, drifted)
     victim = Dataset(drifted).files("agents")[0]
     table = pq.read_table(victim)
     pq.write_table(table.append_column("surprise", pa.array(np.zeros(table.num_rows))), victim)
-    with pytest.raises(SchemaError, match="drifted"):
+    with pytest.raises(SchemaError, match="changed on disk"):
         Dataset(drifted).read("agents")
     assert cli(["sql", "--dataset", str(drifted), "SELECT count(*) FROM agents"]) == 2
 
@@ -171,6 +172,11 @@ def test_bad_input_named_error_others_land(world, tmp_path, case, capsys):
     assert f"FAILED {victim.stem}" in printed and expect in printed and str(victim) in printed
     landed = {p.stem for p in Dataset(out).files("scenes")}
     assert landed == {p.stem for p in good[1:]}
+    failures = Dataset(out).read("failures").to_pylist()  # recorded like every other stage's failures
+    assert [(f["stage"], f["shard"], f["scene_token"]) for f in failures] == [("ingest", victim.stem, None)]
+    assert expect in failures[0]["error"]
+    assert cli(["ingest", "--navsim-logs", str(logs), "--maps-root", str(world / "maps"), "--out", str(out)]) == 1  # still failed
+    assert "already complete" in capsys.readouterr().out
 
 
 def test_missing_map_location_is_a_named_failure(world, tmp_path, capsys):
@@ -194,22 +200,24 @@ def test_zero_scenes_is_an_error(world, tmp_path, capsys):
         for f in frames:
             f["roadblock_ids"] = []
         p.write_bytes(pickle.dumps(frames))
-    assert cli(["ingest", "--navsim-logs", str(logs), "--maps-root", str(world / "maps"), "--out", str(tmp_path / "b")]) == 1
-    assert "zero scenes" in capsys.readouterr().out
+    assert cli(["ingest", "--navsim-logs", str(logs), "--maps-root", str(world / "maps"), "--out", str(tmp_path / "b")]) == 2
+    assert "zero scenes" in capsys.readouterr().err
 
 
 def test_resume_after_crash_and_byte_identical(world, tmp_path):
     first, second = tmp_path / "first", tmp_path / "second"
-    assert not _ingest(world / "navsim_logs", world / "maps", first).failed
+    assert _ingest(world / "navsim_logs", world / "maps", first).exit_code == 0
     reference = _tree_bytes(first)
-    # simulated crash: one shard half-written (no completion marker), another shard's file truncated
-    shards = sorted((first / "_done" / "ingest").glob("*.json"))
-    shards[0].unlink()
+    # simulated crash: one shard killed while staged (no marker, a file left in staging), another shard's file truncated
+    markers = sorted((first / "_markers" / "ingest").glob("*.json"))
+    markers[0].unlink()
     victim = Dataset(first).files("agents")[-1]
     victim.write_bytes(victim.read_bytes()[:100])
-    (victim.parent / ".leftover.parquet.tmp").write_bytes(b"partial")
+    staged = first / "_staging" / "ingest" / markers[0].stem / "agents"
+    staged.mkdir(parents=True)
+    (staged / "leftover.parquet").write_bytes(b"partial")
     summary = _ingest(world / "navsim_logs", world / "maps", first)
-    assert summary.count("done") == 2 and summary.count("skipped") == len(summary.results) - 2
+    assert summary.logs.count("done") == 2 and summary.logs.count("skipped") == len(summary.logs.results) - 2
     assert _tree_bytes(first) == reference
     # an independent run into a fresh directory gives the same bytes
     _ingest(world / "navsim_logs", world / "maps", second, workers=2)

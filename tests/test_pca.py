@@ -10,15 +10,7 @@ import torch
 
 from clear_data.errors import ShapeError
 from clear_data.trajectory.kinematic import sample_trajectories
-from clear_data.trajectory.pca import (
-    decode,
-    encode,
-    fit_pca,
-    pose_features,
-    reconstruction_errors,
-    unwrap_headings,
-    wrap_angle,
-)
+from clear_data.trajectory.pca import decode, encode, fit_pca, pose_features, reconstruction_errors, unwrap_headings, wrap_angle
 from clear_models.pca_codec import PcaCodec
 
 
@@ -124,7 +116,9 @@ def test_bad_inputs():
 
 def test_stage_table_round_trip(set_a_dataset, tmp_path):
     from clear_data.tables import Dataset
-    from pipelines.pca import PcaConfig, heldout_mask, load_basis, run
+    from clear_data.tables.splits import heldout_mask
+    from clear_data.trajectory.tables import load_basis
+    from pipelines.pca import PcaConfig, run
 
     root = tmp_path / "ds"
     shutil.copytree(set_a_dataset.root, root)
@@ -149,7 +143,7 @@ def test_stage_table_round_trip(set_a_dataset, tmp_path):
 
 
 def test_heldout_split_is_stable():
-    from pipelines.pca import heldout_mask
+    from clear_data.tables.splits import heldout_mask
 
     tokens = [f"{i:016x}" for i in range(4000)]
     mask = heldout_mask(tokens, 0.1)

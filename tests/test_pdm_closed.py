@@ -12,22 +12,10 @@ import pytest
 import shapely
 
 from clear_data.geometry import ego_center_pose
-from clear_data.maps.api import (
-    LANE,
-    LANE_CONNECTOR,
-    ROADBLOCK,
-    ROADBLOCK_CONNECTOR,
-    BlockGraph,
-    LaneGraph,
-    MapApi,
-)
+from clear_data.maps.api import LANE, LANE_CONNECTOR, ROADBLOCK, ROADBLOCK_CONNECTOR, BlockGraph, LaneGraph, MapApi
 from clear_data.pdm.cache.inputs import log_scene_inputs
 from clear_data.pdm.closed import proposals as prop
-from clear_data.pdm.closed.centerline import (
-    centerline_lanes,
-    discrete_centerline,
-    starting_lane,
-)
+from clear_data.pdm.closed.centerline import centerline_lanes, discrete_centerline, starting_lane
 from clear_data.pdm.closed.forecast import closed_observation
 from clear_data.pdm.closed.planner import pdm_closed_trajectory
 from clear_data.pdm.closed.route import bfs_roadblocks, correct_route, load_route

@@ -24,11 +24,7 @@ from clear_data.pdm.scoring.aggregate import ep_v1
 from clear_data.pdm.scoring.batch import ScoringContext, build_batch
 from clear_data.pdm.scoring.evaluate import pool_scores, proposal_scores
 from clear_data.pdm.scoring.metrics.progress import ego_progress
-from clear_data.pdm.spatial.drivable import (
-    index_drivable_map,
-    is_in_layer,
-    points_in_polygons,
-)
+from clear_data.pdm.spatial.drivable import index_drivable_map, is_in_layer, points_in_polygons
 from clear_data.pdm.spatial.path import PDMPath
 from clear_data.pdm.versions import PDMS, metric_version
 

@@ -24,11 +24,7 @@ from clear_data.pdm.scoring.batch import ScoringContext, build_batch
 from clear_data.pdm.scoring.evaluate import proposal_scores
 from clear_data.pdm.scoring.metrics.comfort import comfort_checks
 from clear_data.pdm.scoring.metrics.progress import ego_progress
-from clear_data.pdm.spatial.drivable import (
-    build_drivable_map,
-    index_drivable_map,
-    points_in_polygons,
-)
+from clear_data.pdm.spatial.drivable import build_drivable_map, index_drivable_map, points_in_polygons
 from clear_data.pdm.spatial.path import PDMPath
 from clear_data.pdm.versions import PDMS
 

@@ -17,12 +17,7 @@ from clear_data.pdm.cache.inputs import log_scene_inputs
 from clear_data.pdm.config import HEADING, STATE_SIZE, STEERING, VX, X, Y
 from clear_data.pdm.records import EgoState
 from clear_data.pdm.simulation.simulator import _wrap, fit_profiles, simulate
-from clear_data.pdm.simulation.trajectory import (
-    candidate_poses,
-    candidate_states,
-    sample_poses,
-    sample_times_us,
-)
+from clear_data.pdm.simulation.trajectory import candidate_poses, candidate_states, sample_poses, sample_times_us
 
 COLUMNS = ("x", "y", "heading", "vx", "vy", "ax", "ay", "steering", "steering_rate", "angular_vel", "angular_accel")
 TOLERANCE = 1e-9  # official reruns differ by 6e-16; our trig differs from the reference SVML by ulps

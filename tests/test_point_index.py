@@ -12,11 +12,7 @@ import numpy as np
 import shapely
 import shapely.affinity
 
-from clear_data.pdm.spatial.point_index import (
-    contained_bits,
-    index_polygons,
-    polygon_bits,
-)
+from clear_data.pdm.spatial.point_index import contained_bits, index_polygons, polygon_bits
 from clear_data.pdm.spatial.point_tiles import TILE_COLS, TILE_ROWS
 
 ORIGIN = np.array([587_310.0, 4_475_820.0])  # a UTM-sized offset: coordinates carry ~1e-10 m of rounding

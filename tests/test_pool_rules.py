@@ -7,14 +7,7 @@ import numpy as np
 import pytest
 
 from clear_data.errors import ConfigError, ShapeError
-from clear_data.pools import (
-    DriftPcaConfig,
-    KOptRule,
-    SchemeGrid,
-    k_opt,
-    scheme_stats,
-    scheme_values,
-)
+from clear_data.pools import KOptRule, SchemeGrid, k_opt, scheme_stats, scheme_values, tie_values
 from clear_data.pools.labels import SchemeStats
 from clear_data.tables import load_schema
 
@@ -60,18 +53,37 @@ def test_k_opt_on_hand_made_scheme_tables():
         KOptRule(value="median")
 
 
+def test_ties_are_broken_by_the_secondary_value_then_by_cost():
+    """Saturated scenes (best candidate 1.0 in every scheme) pick the scheme whose candidates are best on the whole."""
+    sizes = np.array([16, 16, 64, 64])
+    best = np.array([[1.0, 1.0, 1.0, 1.0], [1.0, 1.0, 1.0, 0.9], [1.0, 1.0, 1.0, 1.0]])
+    mean = np.array([[0.6, 0.9, 0.8, 0.9], [0.6, 0.7, 0.95, 0.99], [0.5, 0.5, 0.5, 0.5]])
+    assert k_opt(best, sizes).tolist() == [0, 0, 0]  # the paper's rule alone: the cheapest scheme
+    assert k_opt(best, sizes, secondary=mean).tolist() == [1, 2, 0]  # 0.9 twice → cheaper; 0.99 is not tied; all equal → 0
+    stats = SchemeStats(max=best, mean=mean, top5_mean=best, share_nc0=best * 0, share_dac0=best * 0)
+    assert tie_values(stats, KOptRule()).tolist() == mean.tolist()  # the default tie-break is the mean
+    assert tie_values(stats, KOptRule(tie_break="none")) is None
+    with pytest.raises(ConfigError, match="tie_break"):
+        KOptRule(tie_break="luck")
+
+
 def test_config_file_defaults_match_the_documented_defaults(tmp_path):
     from dataclasses import asdict
 
     from pipelines.pools import PoolsConfig
 
     config = PoolsConfig.from_toml(tmp_path)
-    assert config.grid == SchemeGrid() and config.grid.total_candidates == 2016
-    assert config.rule == KOptRule() and config.generator == "drift-pca" and config.metrics == "pdms"
-    assert config.generator_params == asdict(DriftPcaConfig())
-    assert PoolsConfig.from_toml(tmp_path, metrics="both", workers=None).metrics == "both"
+    assert config.grid == SchemeGrid() and config.grid.total_candidates == 2016  # the paper's grid, from the dataclass
+    assert config.rule == KOptRule() and config.generator == "drift-pca" and config.metric == "pdms"
+    assert config.generator_params == {} and config.rule.tie_break == "mean"
+    assert PoolsConfig.from_toml(tmp_path, metric="both", workers=None).metric == "both"
     with pytest.raises(ConfigError):
-        PoolsConfig.from_toml(tmp_path, metrics="bogus")
+        PoolsConfig.from_toml(tmp_path, metric="bogus")
+    user = tmp_path / "mine.toml"  # a user file overrides any subset of keys
+    user.write_text('seed = 7\n[k_opt]\ntie_break = "none"\n[generators.drift-pca]\ntemperature = 2.0\n')
+    mine = PoolsConfig.from_toml(tmp_path, user)
+    assert mine.seed == 7 and mine.rule.tie_break == "none" and mine.generator_params == {"temperature": 2.0}
+    assert mine.metric == "pdms" and asdict(mine.grid) == asdict(SchemeGrid())
 
 
 def test_schema_docs_name_the_metric_version():

@@ -1,6 +1,7 @@
 """The pool job: 2,016 candidates over 18 schemes per scene, labels per scene, scores that match a
 direct rescoring, byte-identical reruns, kill-and-resume, the Ray backend, failing scenes that do
-not stop the job, schema validation, SQL and pictures (the pure rules: ``test_pool_rules.py``).
+not stop the job, schema validation, SQL and pictures (the pure rules: ``test_pool_rules.py``;
+interrupts and changed inputs: ``test_jobs.py``).
 
 The fixture gives a copy of the synthetic world a metric cache (v1 and v2) for a few scenes of two
 logs, a PCA basis, a 64-entry vocabulary and positive sets; most runs use a small grid.
@@ -20,7 +21,7 @@ import pytest
 
 from clear_data.errors import ConfigError, SceneError, SchemaError, ShapeError
 from clear_data.pools import SchemeGrid, k_opt
-from clear_data.pools.generator import GENERATORS, GeneratorSpec, register_generator
+from clear_data.pools.generator import GeneratorSpec
 from clear_data.tables import Dataset
 
 SMALL = SchemeGrid(alphas=(0.0, 0.5, 1.0), sizes=(4, 8))
@@ -42,13 +43,14 @@ def base(world_dataset, tmp_path_factory):
     from clear_data.pdm.versions import EPDMS, PDMS
     from clear_data.trajectory.kinematic import sample_trajectories
     from clear_data.trajectory.maneuvers import ManeuverConfig
+    from clear_data.trajectory.tables import VOCABULARY, vocabulary_table
     from clear_data.trajectory.vocabulary import KMeansConfig, build_vocabulary
     from pipelines import pca, positives
-    from pipelines.metric_cache import log_shards
-    from pipelines.vocabulary import vocabulary_table
+    from pipelines.metric_cache import cache_inputs, log_shards
 
     dataset = _copy(world_dataset, tmp_path_factory.mktemp("pools"), "ds")
-    splits = log_shards(dataset)
+    shards = log_shards(dataset)
+    splits = {log: split for log, (split, _) in shards.items()}
     logs = sorted(splits)
     cached, spare = [], None
     for rank, count in CACHED.items():
@@ -58,15 +60,18 @@ def base(world_dataset, tmp_path_factory):
         spare = spare or tokens[count]
         scenes = log_scene_inputs(dataset, splits[log], log, set(tokens[:count]))
         maps = {s.map_location: load_map_api(dataset, s.map_location) for s in scenes}
-        v1 = [PDMS.build_cache(s, maps[s.map_location])[0] for s in scenes]
-        v2 = [EPDMS.build_cache(s, maps[s.map_location])[0] for s in scenes]
-        dataset.mark_done("metric_cache_v1", log, [dataset.write_shard("metric_cache_v1", caches_to_table(v1, "metric_cache_v1"), log, {"split": splits[log]})])
-        dataset.mark_done("metric_cache_v2", log, [dataset.write_shard("metric_cache_v2", caches_to_table(v2, "metric_cache_v2"), log, {"split": splits[log]})])
+        for version in (PDMS, EPDMS):  # a partial cache, committed as the metric-cache job commits its shards
+            caches = [version.build_cache(s, maps[s.map_location])[0] for s in scenes]
+            writer = dataset.begin(version.cache_table, log)
+            writer.write(version.cache_table, caches_to_table(caches, version.cache_table), {"split": splits[log]})
+            writer.commit(cache_inputs(dataset, version, log, shards[log][1]))
         cached += tokens[:count]
     pca.run(pca.PcaConfig(dataset.root, n_components=4))
     sample = sample_trajectories(2000, seed=3)
     vocab = build_vocabulary(sample.poses, KMeansConfig(size=64, seed=0, max_iter=10))
-    dataset.write_shard("vocabulary", vocabulary_table(vocab, sample.speed0, ManeuverConfig())[0], "vocabulary", {"size": "64"})
+    writer = dataset.begin(VOCABULARY.name, "k64")
+    writer.write("vocabulary", vocabulary_table(vocab, sample.speed0, ManeuverConfig())[0], {"size": "64"}, "vocabulary")
+    writer.commit({"config": "kinematic sample"}, {"size": 64})
     positives.run(positives.PositivesConfig(dataset.root, max_positives=8, progress=False, logs=frozenset(logs[r] for r in CACHED)))
     return dataset, tuple(sorted(cached)), spare
 
@@ -84,12 +89,9 @@ def _config(root, tokens, **kw):
 
 
 def _files(dataset: Dataset) -> dict[str, bytes]:
-    """Every pools output file (parquet) by relative path."""
-    out = {}
-    for table in TABLES:
-        out.update({str(p.relative_to(dataset.root)): p.read_bytes() for p in dataset.files(table)})
-    out.update({str(p.relative_to(dataset.root)): p.read_bytes() for p in (dataset.root / "failures" / "stage=pools").glob("*.parquet")})
-    return out
+    """Every committed pools output file (parquet) by relative path."""
+    files = [p for table in TABLES for p in dataset.files(table)] + list((dataset.root / "failures" / "stage=pools").glob("*.parquet"))
+    return {str(p.relative_to(dataset.root)): p.read_bytes() for p in files}
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +121,7 @@ def test_small_run_tables_counts_and_failures(small):
     assert [(f["scene_token"], f["error_type"]) for f in failures] == [(spare, "SceneError")]
     assert "no metric_cache_v1 row" in failures[0]["error"]
     assert summary.exit_code == 1 and summary.failed_scenes == 1 and not summary.jobs.failed
-    assert len(list((dataset.root / "candidates").rglob("*.part*.parquet"))) == 3  # 3 + 2 scenes, 2 per part
+    assert len(list((dataset.root / "candidates").rglob("*__part*.parquet"))) == 3  # 3 + 2 scenes, 2 per part
 
 
 def test_scores_match_a_direct_rescoring_and_labels_are_consistent(small):
@@ -174,18 +176,28 @@ run(PoolsConfig.from_toml(a["root"], scenes=a["scenes"], progress=False, scenes_
 """
 
 
-def test_killed_job_resumes_to_identical_bytes(small, base, tmp_path):
-    from pipelines.pools import EXIT_HOOK, STAGE, run
+def test_killed_job_shows_nothing_and_resumes_to_identical_bytes(small, base, tmp_path):
+    """SIGKILL (no cleanup at all) once the first part file is staged: readers see no pools; a rerun completes."""
+    import signal
+    import time
+
+    from pipelines.pools import POOLS, run
 
     dataset, cached, spare, _ = small
     killed = _copy(base[0], tmp_path, "killed")
     args = json.dumps({"root": str(killed.root), "scenes": _in(cached + (spare,)), "alphas": SMALL.alphas, "sizes": SMALL.sizes})
-    env = dict(os.environ, **{EXIT_HOOK: "1"})  # dies right after its first part file: mid-log, no done marker
-    proc = subprocess.run([sys.executable, "-c", _CHILD, args], env=env, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 75, proc.stderr[-2000:]
-    assert len(killed.done_shards(STAGE)) == 0 and len(_files(killed)) == 3  # one part of each table, unfinished
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD, args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    staging = killed.root / "_staging" / POOLS.name
+    deadline = time.monotonic() + 240
+    while not list(staging.rglob("*__part00000.parquet")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    assert not killed.markers(POOLS.name) and not _files(killed) and not killed.has_table("labels")
+    assert killed.incomplete().get(POOLS.name)  # `info` lists the staged shard
     summary = run(_config(killed.root, cached + (spare,)))
-    assert summary.jobs.count("done") == 2
+    assert summary.jobs.count("done") == 2 and not list(staging.rglob("*.parquet"))
     assert _files(killed) == _files(dataset)
 
 
@@ -214,8 +226,8 @@ def test_loky_workers_give_identical_bytes(small, base, tmp_path):
 
 
 def test_failing_scene_is_recorded_and_the_job_goes_on(base, tmp_path):
-    from clear_data.pools.generator import build_generator
-    from pipelines.pools import run
+    from clear_data.pools import drift_pca
+    from pipelines.pools import GENERATORS, run
 
     dataset, cached, _ = base
     dataset = _copy(dataset, tmp_path, "failing")
@@ -235,12 +247,9 @@ def test_failing_scene_is_recorded_and_the_job_goes_on(base, tmp_path):
                 raise SceneError(scene.scene_token, "generator exploded on purpose")
             return self.inner.generate(scene, alpha, n, seed)
 
-    register_generator(GeneratorSpec("fragile-test", ("pca_basis",),
-                                     lambda resources, params: Fragile(build_generator("drift-pca", resources, params))))
-    try:
-        summary = run(_config(dataset.root, cached, generator="fragile-test"))
-    finally:
-        GENERATORS.pop("fragile-test")
+    spec = GeneratorSpec("fragile-test", lambda ds, params: Fragile(drift_pca.SPEC.build(ds, params)),
+                         drift_pca.SPEC.read_scenes, drift_pca.SPEC.upstream)
+    summary = run(_config(dataset.root, cached, generator="fragile-test"), {**GENERATORS, spec.name: spec})
     assert summary.exit_code == 1 and summary.failed_scenes == 1 and summary.scenes == len(cached) - 1
     rows = [r for r in dataset.read("failures").to_pylist() if r["stage"] == "pools"]
     assert [(r["scene_token"], r["error_type"]) for r in rows] == [(victim, "SceneError")]
@@ -249,7 +258,8 @@ def test_failing_scene_is_recorded_and_the_job_goes_on(base, tmp_path):
 
 
 def test_a_bug_is_not_swallowed(base, tmp_path):
-    from pipelines.pools import run
+    from clear_data.pools import drift_pca
+    from pipelines.pools import GENERATORS, run
 
     dataset, cached, _ = base
 
@@ -262,12 +272,11 @@ def test_a_bug_is_not_swallowed(base, tmp_path):
         def generate(self, scene, alpha, n, seed):
             raise ZeroDivisionError("a bug, not a named error")
 
-    register_generator(GeneratorSpec("buggy-test", (), lambda resources, params: Buggy()))
-    try:
-        with pytest.raises(ZeroDivisionError):
-            run(_config(_copy(dataset, tmp_path, "buggy").root, cached[:1], generator="buggy-test"))
-    finally:
-        GENERATORS.pop("buggy-test")
+    spec = GeneratorSpec("buggy-test", lambda ds, params: Buggy(), drift_pca.SPEC.read_scenes, drift_pca.SPEC.upstream)
+    with pytest.raises(ZeroDivisionError):
+        run(_config(_copy(dataset, tmp_path, "buggy").root, cached[:1], generator="buggy-test"), {**GENERATORS, spec.name: spec})
+    with pytest.raises(ConfigError, match="unknown generator"):
+        run(_config(dataset.root, cached[:1], generator="no-such-generator"))
 
 
 def test_bad_scene_filter_and_malformed_tables_raise_named_errors(small):
@@ -276,10 +285,11 @@ def test_bad_scene_filter_and_malformed_tables_raise_named_errors(small):
     dataset, cached, _, _ = small
     with pytest.raises(ConfigError, match="WHERE clause"):
         run(PoolsConfig.from_toml(dataset.root, scenes="no_such_column = 1", progress=False))
-    labels = dataset.read_shard("labels", f"{dataset.read('labels').column('log_name')[0]}.part00000",
+    labels = dataset.read_shard("labels", f"{dataset.read('labels').column('log_name')[0]}__part00000",
                                 {"split": "synthetic"})
+    writer = dataset.begin("pools", "bad")
     with pytest.raises(SchemaError, match="missing"):
-        dataset.write_shard("labels", labels.drop_columns(["k_opt"]), "bad", {"split": "synthetic"})
+        writer.write("labels", labels.drop_columns(["k_opt"]), {"split": "synthetic"})
     cand = dataset.read("candidates").slice(0, 4).drop_columns(["split"])
     import pyarrow as pa
 
@@ -287,12 +297,13 @@ def test_bad_scene_filter_and_malformed_tables_raise_named_errors(small):
 
     short = cand.set_column(cand.schema.get_field_index("poses"), "poses", nested(np.zeros((4, 7, 3)), pa.float64()))
     with pytest.raises(ShapeError, match="expected length 8"):
-        dataset.write_shard("candidates", short, "bad", {"split": "synthetic"})
+        writer.write("candidates", short, {"split": "synthetic"})
 
 
 def test_real_grid_sql_examples_and_figures(base, tmp_path):
+    from clear_data.pools.report import draw_figures
     from clear_data.tables.sql import query
-    from pipelines.pools import EXAMPLE_SQL, draw_figures, run
+    from pipelines.pools import EXAMPLE_SQL, run
 
     dataset, cached, _ = base
     dataset = _copy(dataset, tmp_path, "full")
@@ -307,7 +318,8 @@ def test_real_grid_sql_examples_and_figures(base, tmp_path):
     geometry = query(dataset, "SELECT alpha, avg(diversity_m) AS d, avg(expert_distance_m) AS e FROM schemes GROUP BY 1 ORDER BY 1").to_pydict()
     assert geometry["d"][0] > 2 * geometry["d"][-1] and geometry["e"][0] > 2 * geometry["e"][-1]
     paths = draw_figures(dataset, tmp_path / "figures", scenes=2)
-    assert len(paths) == 3 and all(p.stat().st_size > 10_000 and p.read_bytes()[:4] == b"\x89PNG" for p in paths)
+    assert len(paths) == 5 and all(p.stat().st_size > 10_000 and p.read_bytes()[:4] == b"\x89PNG" for p in paths)
+    assert {p.name for p in paths} >= {"pools_summary.png", "pools_scores.png", "pools_k_opt.png"}
 
 
 def test_both_metrics_keep_pdms_and_add_epdms(small, base, tmp_path):
@@ -315,7 +327,7 @@ def test_both_metrics_keep_pdms_and_add_epdms(small, base, tmp_path):
 
     dataset, cached, _, _ = small
     both = _copy(base[0], tmp_path, "both")
-    summary = run(_config(both.root, cached, metrics="both"))
+    summary = run(_config(both.root, cached, metric="both"))
     assert summary.exit_code == 0
     one, two = dataset.read("candidates"), both.read("candidates")
     for name in ("pdms", "pdms_nc", "pdms_ep", "poses", "seed"):
@@ -333,8 +345,8 @@ def test_epdms_alone_matches_the_both_run(small, base, tmp_path):
     dataset, cached, _, _ = small
     only = _copy(base[0], tmp_path, "epdms")
     both = _copy(base[0], tmp_path, "both2")
-    run(_config(only.root, cached[:1], metrics="epdms"))
-    run(_config(both.root, cached[:1], metrics="both"))
+    run(_config(only.root, cached[:1], metric="epdms"))
+    run(_config(both.root, cached[:1], metric="both"))
     a, b = only.read("candidates"), both.read("candidates")
     assert a.column("pdms").null_count == a.num_rows and a.column("epdms").equals(b.column("epdms"))
     labels = only.read("labels").to_pylist()[0]
@@ -343,13 +355,14 @@ def test_epdms_alone_matches_the_both_run(small, base, tmp_path):
 
 
 def test_scene_without_positives_pools_the_jittered_expert(base, tmp_path, monkeypatch):
+    import clear_data.pools.drift_pca as drift_pca
     import pipelines.pools as pools
     from clear_data.positives import ScenePositives
 
     dataset, cached, _ = base
     dataset = _copy(dataset, tmp_path, "bare")
     bare = cached[0]
-    real = pools.load_positives
+    real = drift_pca.load_positives
 
     def without_one(ds, split, log):
         out = real(ds, split, log)
@@ -358,7 +371,7 @@ def test_scene_without_positives_pools_the_jittered_expert(base, tmp_path, monke
             out[bare] = ScenePositives(bare, np.zeros((0, 8, 3)), p.expert, np.zeros(0, np.int64), np.zeros(0, object))
         return out
 
-    monkeypatch.setattr(pools, "load_positives", without_one)
+    monkeypatch.setattr(drift_pca, "load_positives", without_one)
     summary = pools.run(_config(dataset.root, cached[:2]))
     assert summary.exit_code == 0
     cand = dataset.read("candidates").to_pydict()

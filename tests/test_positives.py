@@ -24,6 +24,7 @@ from clear_data.positives import (
     mean_waypoint_distance,
 )
 from clear_data.tables import Dataset
+from tests.conftest import commit_metric_cache, commit_vocabulary
 
 MOVING_SCENES, STATIONARY_SCENES = 4, 2
 CACHED_SCENES = MOVING_SCENES + STATIONARY_SCENES
@@ -43,20 +44,13 @@ def base(world_dataset, tmp_path_factory):
     the slowest (stationary) log; the third log has none. Two vocabularies: K = 64 and K = 8 reversing."""
     from clear_data.maps.api import load_map_api
     from clear_data.pdm.cache.inputs import log_scene_inputs
-    from clear_data.pdm.cache.table import caches_to_table
     from clear_data.pdm.versions import PDMS
     from clear_data.trajectory.kinematic import sample_trajectories
-    from clear_data.trajectory.maneuvers import ManeuverConfig
-    from clear_data.trajectory.vocabulary import (
-        KMeansConfig,
-        Vocabulary,
-        build_vocabulary,
-    )
+    from clear_data.trajectory.vocabulary import KMeansConfig, Vocabulary, build_vocabulary
     from pipelines.metric_cache import log_shards
-    from pipelines.vocabulary import vocabulary_table
 
     dataset = _copy(world_dataset, tmp_path_factory.mktemp("positives"), "ds")
-    splits = log_shards(dataset)
+    splits = {log: split for log, (split, _) in log_shards(dataset).items()}
     scenes = dataset.read("scenes", columns=["log_name", "scene_token", "ego_velocity"]).to_pylist()
     speed = {log: np.mean([np.hypot(*r["ego_velocity"]) for r in scenes if r["log_name"] == log]) for log in splits}
     moving, stationary = max(speed, key=speed.get), min(speed, key=speed.get)
@@ -65,20 +59,18 @@ def base(world_dataset, tmp_path_factory):
     for log, count in ((moving, MOVING_SCENES), (stationary, STATIONARY_SCENES)):
         tokens = sorted(r["scene_token"] for r in scenes if r["log_name"] == log)[:count]
         inputs = log_scene_inputs(dataset, splits[log], log, set(tokens))
-        caches = [PDMS.build_cache(s, load_map_api(dataset, s.map_location))[0] for s in inputs]
-        files = [dataset.write_shard("metric_cache_v1", caches_to_table(caches, "metric_cache_v1"), log, {"split": splits[log]})]
-        dataset.mark_done("metric_cache_v1", log, files)
+        commit_metric_cache(dataset, PDMS, log, [PDMS.build_cache(s, load_map_api(dataset, s.map_location))[0] for s in inputs])
         cached |= set(tokens)
 
     sample = sample_trajectories(2000, seed=3)
     vocab = build_vocabulary(sample.poses, KMeansConfig(size=64, seed=0, max_iter=10))
-    dataset.write_shard("vocabulary", vocabulary_table(vocab, sample.speed0, ManeuverConfig())[0], "vocabulary", {"size": "64"})
+    commit_vocabulary(dataset, vocab, sample.speed0, 64)
     t = 0.5 * np.arange(1, 9)
     back = np.zeros((8, 8, 3))
     back[:, :, 0] = -np.linspace(0.5, 4.0, 8)[:, None] * t  # reversing at 0.5 … 4 m/s
     back[:, :, 1] = np.linspace(-0.2, 0.2, 8)[:, None] * t
     reversing = Vocabulary(back, np.ones(8, np.int64), np.arange(8), 0.0, 1, True)
-    dataset.write_shard("vocabulary", vocabulary_table(reversing, np.ones(8), ManeuverConfig())[0], "vocabulary", {"size": "8"})
+    commit_vocabulary(dataset, reversing, np.ones(8), 8)
     return dataset, {moving: splits[moving], stationary: splits[stationary]}, cached
 
 
@@ -101,7 +93,7 @@ def _read(dataset, table, logs, part="split"):
 
 
 def _vocabulary(dataset, size):
-    from clear_data.positives.inputs import read_vocabulary
+    from clear_data.trajectory.tables import read_vocabulary
 
     return read_vocabulary(dataset, size)
 
@@ -146,8 +138,8 @@ def test_fps_stops_at_duplicates_and_takes_all_when_few():
 
 def test_admission_gates_thresholds_and_nan():
     scores = AdmissionScores(nc=np.array([1, 0.5, 1, 1, np.nan]), dac=np.array([1, 1, 0, 1, 1]),
-                             ddc=np.array([1, 1, 1, 0.5, 1]), ep=np.ones(5), ttc=np.ones(5), comfort=np.ones(5),
-                             pdms=np.ones(5), progress_m=np.array([2.0, 2, 2, 2, 2]))
+                             ddc=np.array([1, 1, 1, 0.5, 1]), ep=np.ones(5), ttc=np.ones(5), score=np.ones(5),
+                             progress_m=np.array([2.0, 2, 2, 2, 2]))
     assert admission_gates(scores, AdmissionThresholds()).all(axis=0).tolist() == [True, False, False, False, False]
     lenient = AdmissionThresholds(min_nc=0.5, min_ddc=0.5)
     assert admission_gates(scores, lenient).all(axis=0).tolist() == [True, True, False, True, False]
@@ -170,7 +162,7 @@ def test_every_positive_is_feasible_and_matches_a_rescoring(computed):
     from clear_data.pdm.cache.table import caches_from_table
     from clear_data.pdm.scoring.evaluate import score_candidates
     from clear_data.pdm.versions import PDMS
-    from pipelines.positives import load_positives
+    from clear_data.positives import load_positives
 
     dataset, logs, cached, summary = computed
     vocab = _vocabulary(dataset, 64)
@@ -191,8 +183,10 @@ def test_every_positive_is_feasible_and_matches_a_rescoring(computed):
         assert got.maneuver.tolist() == vocab.maneuver[got.entry_ids].tolist()
         # the stored sub-scores are the ones that admitted each entry
         stored = [r for r in rows if r["scene_token"] == token and r["kind"] == "positive"]
-        for name in ("nc", "dac", "ddc", "ep", "ttc", "comfort", "pdms", "progress_m"):
-            assert [r[name] for r in stored] == getattr(scored, name)[got.entry_ids].tolist()  # same bits
+        for name, column in (("nc", "nc"), ("dac", "dac"), ("ddc", "ddc"), ("ep", "ep"), ("ttc", "ttc"), ("score", "pdms"),
+                             ("progress_m", "progress_m")):
+            assert [r[name] for r in stored] == scored[column][got.entry_ids].tolist()  # same bits
+        assert {r["metric"] for r in stored} == {"pdms"}
         # re-scoring the positives alone gives the same verdict (EP pairs with PDM-Closed only)
         again = score_candidates(PDMS, cache, got.poses)
         assert (again.dac == 1).all() and (again.nc == 1).all() and (again.ddc == 1).all() and (again.progress_m > 0).all()
@@ -216,7 +210,7 @@ def test_every_positive_is_feasible_and_matches_a_rescoring(computed):
 
 
 def test_expert_row_per_scene(computed):
-    from pipelines.positives import load_positives
+    from clear_data.positives import load_positives
 
     dataset, logs, cached, _ = computed
     experts = [r for r in _read(dataset, "positives", logs) if r["kind"] == "expert"]
@@ -243,7 +237,8 @@ def test_scenes_without_metric_cache_are_failures(computed):
 
 
 def test_no_feasible_entry_is_flagged_and_counted(computed, tmp_path):
-    from pipelines.positives import PositivesConfig, load_positives, run
+    from clear_data.positives import load_positives
+    from pipelines.positives import PositivesConfig, run
 
     dataset, logs, cached, _ = computed
     stationary = list(logs)[1]
@@ -262,7 +257,8 @@ def test_no_feasible_entry_is_flagged_and_counted(computed, tmp_path):
 
 
 def test_rerun_same_bytes_and_resume(computed, tmp_path):
-    from pipelines.positives import PositivesConfig, load_positives, run
+    from clear_data.positives import load_positives
+    from pipelines.positives import PositivesConfig, run
 
     dataset, logs, cached, _ = computed
     log = list(logs)[0]
@@ -272,7 +268,7 @@ def test_rerun_same_bytes_and_resume(computed, tmp_path):
     copy = _copy(dataset, tmp_path, "again")
     config = PositivesConfig(copy.root, max_positives=P, progress=False, logs=frozenset(logs))
     assert run(config).jobs.count("skipped") == 2  # complete: nothing recomputed
-    (copy.root / "_done" / STAGE / f"{log}.json").unlink()  # as if killed before the marker
+    (copy.root / "_markers" / STAGE / f"{log}.json").unlink()  # as if killed before the marker
     copy.shard_path("positives", log, part).unlink()
     with pytest.raises(NoDataError, match="no complete positives"):
         load_positives(copy, part["split"], log)
@@ -292,12 +288,14 @@ def test_log_without_finished_metric_cache_fails_the_shard(computed):
     dataset, logs, *_ = computed
     (other,) = set(log_shards(dataset)) - set(logs)
     summary = run(PositivesConfig(dataset.root, vocabulary_size=8, progress=False, logs=frozenset([other])))
-    assert [r.shard for r in summary.failed] == [other] and "metric cache not complete" in summary.failed[0].error
-    assert dataset.done_record(STAGE, other) is None  # retried on the next run
+    assert [r.shard for r in summary.failed] == [other]
+    assert "metric_cache_v1 shard" in summary.failed[0].error and "clear-data metric-cache --version pdms" in summary.failed[0].error
+    assert dataset.marker(STAGE, other) is None  # retried on the next run
 
 
 def test_missing_inputs_raise_named_errors(computed, tmp_path):
-    from pipelines.positives import PositivesConfig, load_positives, run
+    from clear_data.positives import load_positives
+    from pipelines.positives import PositivesConfig, run
 
     dataset, logs, *_ = computed
     with pytest.raises(NoDataError, match="size 16"):

@@ -273,7 +273,7 @@ def test_ingest_of_a_small_world(synth_world, tmp_path):
     from pipelines.ingest import run as ingest
 
     summary = ingest(IngestConfig(synth_world / "navsim_logs", synth_world / "maps", tmp_path / "ds", progress=False))
-    assert not summary.failed
+    assert summary.exit_code == 0
     scenes = Dataset(tmp_path / "ds").read("scenes")
     assert scenes.num_rows == LOGS * (FRAMES - 13)
     assert all(len(r) > 0 for r in scenes["roadblock_ids"].to_pylist())

@@ -8,9 +8,7 @@ Ids are the integer fids; NAVSIM's string ids are ``str(id)``.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pyarrow.compute as pc
@@ -197,11 +195,19 @@ def build_map_api(dataset: Dataset, location: str) -> MapApi:
     return MapApi(location, lane_graph, block_graph, area_ids[isect], area_geoms[isect], area_ids[park], area_geoms[park])
 
 
-@functools.lru_cache(maxsize=8)
-def _cached(root: str, location: str) -> MapApi:
-    return build_map_api(Dataset(Path(root)), location)
-
-
 def load_map_api(dataset: Dataset, location: str) -> MapApi:
-    """Per-process cache: a worker builds each location's graphs once."""
-    return _cached(str(Path(dataset.root).resolve()), location)
+    """The map of one location, built from the dataset's map tables (a few hundred ms: keep it; see ``MapCache``)."""
+    return build_map_api(dataset, location)
+
+
+class MapCache:
+    """The maps one task needs, each built once: owned by the task that uses it, never global."""
+
+    def __init__(self, dataset: Dataset):
+        self.dataset = dataset
+        self._maps: dict[str, MapApi] = {}
+
+    def get(self, location: str) -> MapApi:
+        if location not in self._maps:
+            self._maps[location] = build_map_api(self.dataset, location)
+        return self._maps[location]

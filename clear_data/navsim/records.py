@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
+from clear_data.errors import ConfigError
 from clear_data.geometry import absolute_to_relative
 from clear_data.navsim.log import AGENT_CLASSES, LogFrames
 from clear_data.navsim.scenes import SceneFilter, SceneWindow
@@ -78,7 +79,8 @@ def traffic_lights_table(log: LogFrames) -> pa.Table:
 def scenes_table(log: LogFrames, windows: list[SceneWindow], scene_filter: SceneFilter) -> pa.Table:
     h, n = scene_filter.num_history_frames, scene_filter.num_frames
     if scene_filter.num_future_frames < HUMAN_FUTURE_POSES:
-        raise ValueError(f"scenes need >= {HUMAN_FUTURE_POSES} future frames for the expert trajectory")
+        raise ConfigError(f"scene filter: scenes need >= {HUMAN_FUTURE_POSES} future frames for the expert trajectory, "
+                          f"got {scene_filter.num_future_frames}")
     current = np.array([w.current for w in windows], dtype=np.int64)  # (S,)
     start = current - (h - 1)
     origin = log.ego_pose[current]  # (S, 3)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from clear_data.errors import ConfigError
 from clear_data.navsim.log import LogFrames
 
 
@@ -20,9 +21,10 @@ class SceneFilter:
 
     def __post_init__(self) -> None:
         if self.num_history_frames < 1 or self.num_future_frames < 0:
-            raise ValueError("need num_history_frames >= 1 and num_future_frames >= 0")
+            raise ConfigError(f"scene filter: need num_history_frames >= 1 and num_future_frames >= 0, "
+                              f"got {self.num_history_frames} and {self.num_future_frames}")
         if self.frame_interval is not None and self.frame_interval < 1:
-            raise ValueError("frame_interval must be >= 1")
+            raise ConfigError(f"--frame-interval must be >= 1, got {self.frame_interval}")
 
     @property
     def num_frames(self) -> int:

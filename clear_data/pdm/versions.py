@@ -18,6 +18,7 @@ import numpy as np
 import pyarrow as pa
 
 from clear_data.errors import ConfigError
+from clear_data.jobs.stage import Stage
 from clear_data.maps.api import MapApi
 from clear_data.pdm.cache.metric_cache import MetricCache, build_metric_cache
 from clear_data.pdm.cache.metric_cache_v2 import build_metric_cache_v2
@@ -30,9 +31,7 @@ from clear_data.pdm.scoring.evaluate import pool_scores
 from clear_data.pdm.scoring.metrics.collision import no_at_fault_collision
 from clear_data.pdm.scoring.metrics.comfort import comfort
 from clear_data.pdm.scoring.metrics.drivable_area import drivable_area_compliance
-from clear_data.pdm.scoring.metrics.driving_direction import (
-    driving_direction_compliance,
-)
+from clear_data.pdm.scoring.metrics.driving_direction import driving_direction_compliance
 from clear_data.pdm.scoring.metrics.history_comfort import history_comfort
 from clear_data.pdm.scoring.metrics.lane_keeping import lane_keeping
 from clear_data.pdm.scoring.metrics.traffic_light import traffic_light_compliance
@@ -87,6 +86,11 @@ class MetricVersion:
     def proposal_scorer(self, states: np.ndarray, context: ScoringContext) -> np.ndarray:
         """PDM-Closed's ranking of its proposals under this version (the cache builder's scorer)."""
         return pool_scores(self, states, context)[self.name]
+
+    @property
+    def cache_stage(self) -> Stage:
+        """The metric-cache stage of this version (its name is the table's)."""
+        return Stage(self.cache_table, (self.cache_table, "failures"), f"clear-data metric-cache --version {self.name}")
 
     def build_cache(self, scene: SceneInputs, map_api: MapApi) -> tuple[MetricCache, DrivableIndex]:
         return self.cache_builder(scene, map_api, self.config, self.proposal_scorer)

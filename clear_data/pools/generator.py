@@ -1,12 +1,16 @@
-"""Candidate generators behind one small interface, looked up by name.
+"""Candidate generators behind one small interface.
 
-A generator turns one scene's trajectory-space inputs — the expert (precision anchor) and the
-geometric positive set S_geom — into ``n`` candidates for an attraction level ``alpha``,
-deterministically from ``seed``. The pool job only sees this interface, so the learned CLEAR
-decoder can replace ``drift-pca`` without touching the job, the tables or the labels.
+A generator turns one scene's inputs into ``n`` candidates for an attraction level ``alpha``,
+deterministically from ``seed``. What a scene's inputs are is the generator's business, and its
+type says so: ``drift-pca`` reads an :class:`OracleScene` (the expert future and the positive set,
+which a planner does not have); the CLEAR decoder reads only what the car sees. The pool job only
+sees this interface, so the learned decoder replaces ``drift-pca`` without touching the job, the
+tables or the labels.
 
-A generator may need dataset resources (``drift-pca``: the ``pca_basis`` table). Its spec names
-them; the pipeline reads them (I/O stays at the edge) and hands them to ``build``.
+A :class:`GeneratorSpec` is the adapter between a generator and a dataset: it builds the
+generator from the dataset's resources (PCA basis, checkpoint), reads a log's scene inputs, and
+names the shards those come from (so pools are redone when they change). The job keeps an
+explicit registry of specs (``pipelines/pools.py``).
 """
 
 from __future__ import annotations
@@ -17,13 +21,14 @@ from typing import Any, Callable, Mapping, Protocol
 import numpy as np
 
 from clear_data.errors import ConfigError, ShapeError
+from clear_data.tables import Dataset
 
 NUM_POSES = 8
 
 
 @dataclass(frozen=True)
-class GeneratorScene:
-    """One scene as a generator sees it: expert (8, 3) and positives (P, 8, 3), P ≥ 0, ego frame."""
+class OracleScene:
+    """One scene as ``drift-pca`` sees it: expert (8, 3) and positives (P, 8, 3), P ≥ 0, ego frame."""
 
     scene_token: str
     expert: np.ndarray
@@ -68,7 +73,7 @@ class Generated:
 class Generator(Protocol):
     name: str
 
-    def generate(self, scene: GeneratorScene, alpha: float, n: int, seed: int) -> Generated: ...
+    def generate(self, scene: Any, alpha: float, n: int, seed: int) -> Generated: ...
 
     def describe(self) -> dict[str, Any]:
         """Name, parameters and a fingerprint of any fitted resource: the provenance of its output."""
@@ -78,31 +83,9 @@ class Generator(Protocol):
 @dataclass(frozen=True)
 class GeneratorSpec:
     name: str
-    needs: tuple[str, ...]  # dataset resources the pipeline loads for it, e.g. ("pca_basis",)
-    build: Callable[[Mapping[str, Any], Mapping[str, Any]], Generator]  # (resources, params) → generator
-
-
-GENERATORS: dict[str, GeneratorSpec] = {}
-
-
-def register_generator(spec: GeneratorSpec) -> None:
-    GENERATORS[spec.name] = spec
-
-
-def generator_spec(name: str) -> GeneratorSpec:
-    from clear_data.pools import drift_pca  # noqa: F401  (registers the built-in generator)
-
-    if name not in GENERATORS:
-        raise ConfigError(f"unknown generator {name!r}; registered: {sorted(GENERATORS)}")
-    return GENERATORS[name]
-
-
-def build_generator(name: str, resources: Mapping[str, Any], params: Mapping[str, Any] | None = None) -> Generator:
-    spec = generator_spec(name)
-    missing = [r for r in spec.needs if r not in resources]
-    if missing:
-        raise ConfigError(f"generator {name!r} needs resources {missing}")
-    return spec.build(resources, dict(params or {}))
+    build: Callable[[Dataset, Mapping[str, Any]], Generator]  # (dataset, params) → generator, resources read
+    read_scenes: Callable[[Dataset, str, str], Mapping[str, Any]]  # (dataset, split, log) → token → scene input
+    upstream: Callable[[Dataset, str], dict[str, str]]  # (dataset, log) → input digests the pools of that log depend on
 
 
 def check_request(alpha: float, n: int) -> None:

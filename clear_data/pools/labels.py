@@ -6,9 +6,12 @@ NC = 0 and with DAC = 0, the pairwise diversity and the mean distance to the exp
 are average displacements over the 8 waypoints (x, y only, metres).
 
 k_opt is the scheme of highest *value*; the value is configurable (:class:`KOptRule`): by
-default the best candidate's score (what a selector picking the best of N could reach),
-optionally minus ``cost_per_candidate · N`` to price compute. Ties (within ``tie_tolerance``)
-go to the cheaper scheme: smaller N first, then the smaller scheme id (lower α).
+default the best candidate's score (the paper's rule: what a selector picking the best of N
+could reach), optionally minus ``cost_per_candidate · N`` to price compute. Schemes tied on it
+(within ``tie_tolerance``) are separated by a secondary value, by default the scheme's *mean*
+score — among schemes whose best candidate is equally good, the one whose candidates are good
+on the whole is the safer bet for a scorer that is not perfect — and remaining ties go to the
+cheaper scheme: smaller N first, then the smaller scheme id (lower α).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import numpy as np
 from clear_data.errors import ConfigError, ShapeError
 
 VALUES = ("max", "mean", "top5_mean")
+TIE_BREAKS = VALUES + ("none",)
 _BROADCAST_MAX_N = 96
 
 
@@ -44,10 +48,13 @@ class KOptRule:
     value: str = "max"  # which SchemeStats field is a scheme's value
     cost_per_candidate: float = 0.0  # subtracted per candidate: value − cost · N
     tie_tolerance: float = 0.0  # values within this of the best count as ties
+    tie_break: str = "mean"  # SchemeStats field that separates tied schemes ("none": cheapest directly)
 
     def __post_init__(self) -> None:
         if self.value not in VALUES:
             raise ConfigError(f"k_opt value must be one of {VALUES}, got {self.value!r}")
+        if self.tie_break not in TIE_BREAKS:
+            raise ConfigError(f"k_opt tie_break must be one of {TIE_BREAKS}, got {self.tie_break!r}")
         if not self.cost_per_candidate >= 0 or not self.tie_tolerance >= 0:
             raise ConfigError(f"k_opt cost_per_candidate and tie_tolerance must be >= 0, got "
                               f"{self.cost_per_candidate}, {self.tie_tolerance}")
@@ -126,10 +133,16 @@ def scheme_values(stats: SchemeStats, sizes, rule: KOptRule) -> np.ndarray:
     return stats.value(rule.value) - rule.cost_per_candidate * np.asarray(sizes, dtype=np.float64)
 
 
-def k_opt(values, sizes, tie_tolerance: float = 0.0) -> np.ndarray:
-    """Index of the best scheme per scene; ties go to smaller N, then the smaller id.
+def tie_values(stats: SchemeStats, rule: KOptRule) -> np.ndarray | None:
+    """The secondary value that separates tied schemes, per scheme (None: no tie-break).  → (S,)"""
+    return None if rule.tie_break == "none" else stats.value(rule.tie_break)
 
-    values (Z, S) or (S,), sizes (S,) → (Z,) int64 or a scalar
+
+def k_opt(values, sizes, tie_tolerance: float = 0.0, secondary=None) -> np.ndarray:
+    """Index of the best scheme per scene; ties go to the highest ``secondary`` value, then smaller N,
+    then the smaller id.
+
+    values (Z, S) or (S,), secondary None or like ``values``, sizes (S,) → (Z,) int64 or a scalar
     """
     values = np.asarray(values, dtype=np.float64)
     sizes = np.asarray(sizes, dtype=np.int64)
@@ -140,6 +153,9 @@ def k_opt(values, sizes, tie_tolerance: float = 0.0) -> np.ndarray:
         raise ShapeError(f"k_opt: NaN scheme values (rows {bad[:20]})")
     best = values.max(axis=-1, keepdims=True)  # (Z, 1)
     tied = values >= best - tie_tolerance  # (Z, S)
+    if secondary is not None:
+        among = np.where(tied, np.nan_to_num(np.asarray(secondary, dtype=np.float64), nan=-np.inf), -np.inf)
+        tied &= among >= among.max(axis=-1, keepdims=True)
     cost_rank = np.argsort(np.lexsort((np.arange(len(sizes)), sizes)))  # (S,) 0 = cheapest
     choice = np.argmin(np.where(tied, cost_rank, len(sizes)), axis=-1)
     return choice.astype(np.int64)

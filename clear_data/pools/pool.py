@@ -15,15 +15,8 @@ import numpy as np
 from clear_data.errors import SceneError
 from clear_data.pdm.scoring.evaluate import score_candidates
 from clear_data.pdm.versions import MetricVersion
-from clear_data.pools.generator import Generator, GeneratorScene
-from clear_data.pools.labels import (
-    KOptRule,
-    SchemeStats,
-    k_opt,
-    scheme_geometry,
-    scheme_stats,
-    scheme_values,
-)
+from clear_data.pools.generator import Generator
+from clear_data.pools.labels import KOptRule, SchemeStats, k_opt, scheme_geometry, scheme_stats, scheme_values, tie_values
 from clear_data.pools.metrics import column, score_columns
 from clear_data.pools.schemes import SchemeGrid, scheme_seed
 
@@ -43,7 +36,7 @@ class ScenePool:
     """M = grid.total_candidates candidates, grouped by scheme id (``scheme_index`` ascending)."""
 
     scene_token: str
-    num_positives: int
+    num_positives: int  # positives the generator read (0 for one that reads none)
     seeds: np.ndarray  # (S,) int64 per-scheme seeds
     scheme_index: np.ndarray  # (M,) int64
     candidate_index: np.ndarray  # (M,) int64 position within its scheme
@@ -56,22 +49,27 @@ class ScenePool:
     labels: dict[str, MetricLabels]  # metric name → labels
 
 
-def build_pool(scene: GeneratorScene, generator: Generator, grid: SchemeGrid, seed: int,
+def build_pool(token: str, scene: Any, expert: np.ndarray, generator: Generator, grid: SchemeGrid, seed: int,
                metrics: Sequence[MetricVersion], caches: Mapping[str, Any], rule: KOptRule, human_filter: bool = True,
                contexts: Mapping[str, Any] | None = None) -> ScenePool:
-    """Generate, score and label one scene's pool. ``caches``: metric name → that scene's cache;
-    ``contexts``: metric name → its scoring context when the caller has one."""
+    """Generate, score and label one scene's pool.
+
+    ``scene``: the generator's input for this scene; ``expert`` (8, 3): the logged future, scored
+    beside the pool and measured against, never handed to the generator. ``caches``: metric name
+    → that scene's cache; ``contexts``: metric name → its scoring context when the caller has one.
+    """
     schemes = grid.schemes
     _, sizes = grid.scheme_arrays()
-    seeds = np.array([scheme_seed(seed, generator.name, scene.scene_token, s) for s in schemes], dtype=np.int64)
+    seeds = np.array([scheme_seed(seed, generator.name, token, s) for s in schemes], dtype=np.int64)
     parts = [generator.generate(scene, s.alpha, s.n, int(sd)) for s, sd in zip(schemes, seeds)]  # one call per scheme
     poses = np.concatenate([p.poses for p in parts])  # (M, 8, 3)
     if len(poses) != grid.total_candidates:
-        raise SceneError(scene.scene_token, f"generator {generator.name!r} returned {len(poses)} candidates, "
+        raise SceneError(token, f"generator {generator.name!r} returned {len(poses)} candidates, "
                          f"grid needs {grid.total_candidates}")
     scheme_index = np.repeat(np.arange(len(schemes), dtype=np.int64), sizes)  # (M,)
     candidate_index = np.concatenate([np.arange(n, dtype=np.int64) for n in sizes])  # (M,)
-    batch = np.concatenate([poses, scene.expert[None]])  # (M + 1, 8, 3): the expert rides last
+    expert = np.asarray(expert, dtype=np.float64)
+    batch = np.concatenate([poses, expert[None]])  # (M + 1, 8, 3): the expert rides last
     m = len(poses)
     scores: dict[str, np.ndarray] = {}
     labels: dict[str, MetricLabels] = {}
@@ -79,12 +77,12 @@ def build_pool(scene: GeneratorScene, generator: Generator, grid: SchemeGrid, se
         context = (contexts or {}).get(metric.name)
         record = score_candidates(metric, caches[metric.name], batch, human_filter=human_filter, context=context)
         scores.update(score_columns(metric, record, slice(0, m)))
-        expert = score_columns(metric, record, slice(m, m + 1))
+        expert_scores = score_columns(metric, record, slice(m, m + 1))
         stats = scheme_stats(scores[column(metric, metric.name)], scores[column(metric, "nc")],
                              scores[column(metric, "dac")], scheme_index, len(schemes))
         values = scheme_values(stats, sizes, rule)
-        labels[metric.name] = MetricLabels(stats, values, int(k_opt(values, sizes, rule.tie_tolerance)), expert)
-    diversity, expert_distance = scheme_geometry(poses, scene.expert, scheme_index, sizes)
-    return ScenePool(scene.scene_token, scene.num_positives, seeds, scheme_index, candidate_index, poses,
+        labels[metric.name] = MetricLabels(stats, values, int(k_opt(values, sizes, rule.tie_tolerance, tie_values(stats, rule))), expert_scores)
+    diversity, expert_distance = scheme_geometry(poses, expert, scheme_index, sizes)
+    return ScenePool(token, getattr(scene, "num_positives", 0), seeds, scheme_index, candidate_index, poses,
                      np.concatenate([p.anchor for p in parts]), np.concatenate([p.latent for p in parts]),
                      scores, diversity, expert_distance, labels)

@@ -24,7 +24,9 @@ def metrics_label(metrics: Sequence[str]) -> str:
 
 
 def rule_label(rule: KOptRule) -> str:
-    return f"{rule.value} - {rule.cost_per_candidate!r}*n" + (f" (ties within {rule.tie_tolerance!r})" if rule.tie_tolerance else "")
+    """e.g. ``max - 0.0*n, ties by mean``: the k_opt rule a labels row was made with."""
+    tol = f" (within {rule.tie_tolerance!r})" if rule.tie_tolerance else ""
+    return f"{rule.value} - {rule.cost_per_candidate!r}*n, ties{tol} by {rule.tie_break}"
 
 
 def _strings(value: str, n: int) -> pa.Array:

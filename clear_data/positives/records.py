@@ -12,7 +12,7 @@ import numpy as np
 
 from clear_data.errors import ShapeError
 
-SCORE_FIELDS = ("nc", "dac", "ddc", "ep", "ttc", "comfort", "pdms", "progress_m")
+SCORE_FIELDS = ("nc", "dac", "ddc", "ep", "ttc", "score", "progress_m")
 
 
 def _require(where: str, name: str, value: np.ndarray, shape: tuple[int | None, ...]) -> None:
@@ -42,21 +42,21 @@ class VocabularyEntries:
 
 @dataclass(frozen=True)
 class AdmissionScores:
-    """NAVSIM v1.1 sub-scores of M trajectories of one scene, (M,) float64 each."""
+    """The sub-scores both metric versions share, and the aggregate, of M trajectories of one scene, (M,) each."""
 
     nc: np.ndarray
     dac: np.ndarray
     ddc: np.ndarray
     ep: np.ndarray
     ttc: np.ndarray
-    comfort: np.ndarray
-    pdms: np.ndarray
+    score: np.ndarray  # PDMS (v1.1) or EPDMS (v2)
     progress_m: np.ndarray
 
     @classmethod
     def of(cls, scores) -> "AdmissionScores":
-        """From any record with these fields (e.g. ``CandidateScores``)."""
-        return cls(**{name: np.asarray(scores[name], np.float64) for name in SCORE_FIELDS})
+        """From a ``CandidateScores`` of either version (its aggregate is the ``score``)."""
+        return cls(**{name: np.asarray(scores[scores.version if name == "score" else name], np.float64)
+                      for name in SCORE_FIELDS})
 
     def take(self, rows) -> "AdmissionScores":
         return AdmissionScores(**{f.name: getattr(self, f.name)[rows] for f in fields(self)})
@@ -74,6 +74,7 @@ class PositiveSet:
     ``rejected`` counts entries failing each gate (nc, dac, ddc, progress); gates overlap.
     """
 
+    metric: str  # the metric version that scored the gates
     scene_token: str
     log_name: str
     vocabulary_size: int

@@ -52,6 +52,7 @@ def select_positives(cache: MetricCache, vocabulary: VocabularyEntries, expert: 
         rows, radii, cover = np.zeros(0, np.int64), np.zeros(0), np.nan
     rejected = (~gates[:, :k]).sum(axis=1)  # (4,)
     return PositiveSet(
+        metric=version.name,
         scene_token=cache.scene_token,
         log_name=cache.log_name,
         vocabulary_size=k,

@@ -12,20 +12,15 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from clear_data.errors import NoDataError, SchemaError
+from clear_data.jobs.stage import Stage
 from clear_data.positives.records import SCORE_FIELDS, PositiveSet, ScenePositives
 from clear_data.tables import Dataset
-from clear_data.tables.codecs import list_array_to_numpy, nested
+from clear_data.tables.codecs import list_array_to_numpy, nested, object_array
 
 TABLE = "positives"
 SETS_TABLE = "positive_sets"
-STAGE = "positives"
+STAGE = Stage("positives", (TABLE, SETS_TABLE, "failures"), "clear-data positives")
 POSITIVE, EXPERT = "positive", "expert"
-
-
-def _object(values) -> np.ndarray:
-    out = np.empty(len(values), dtype=object)
-    out[:] = list(values)
-    return out
 
 
 def positives_table(sets: list[PositiveSet]) -> pa.Table:
@@ -41,8 +36,8 @@ def positives_table(sets: list[PositiveSet]) -> pa.Table:
     maneuver = [m for s in sets for m in [*s.maneuver.tolist(), s.expert_maneuver]]
     feasible = np.concatenate([np.append(np.ones(s.kept, bool), s.expert_feasible) for s in sets]) if sets else np.zeros(0, bool)
     columns = {
-        "scene_token": pa.array(np.repeat(_object([s.scene_token for s in sets]), counts).tolist(), pa.string()),
-        "log_name": pa.array(np.repeat(_object([s.log_name for s in sets]), counts).tolist(), pa.string()),
+        "scene_token": pa.array(np.repeat(object_array([s.scene_token for s in sets]), counts).tolist(), pa.string()),
+        "log_name": pa.array(np.repeat(object_array([s.log_name for s in sets]), counts).tolist(), pa.string()),
         "kind": pa.array(np.where(is_expert, EXPERT, POSITIVE).tolist(), pa.string()),
         "fps_rank": pa.array(rank, pa.int64(), mask=is_expert),
         "fps_distance_m": pa.array(distance, pa.float64(), mask=~np.isfinite(distance)),
@@ -51,6 +46,7 @@ def positives_table(sets: list[PositiveSet]) -> pa.Table:
         "poses": nested(poses.astype(np.float64), pa.float64()),
         "maneuver": pa.array(maneuver, pa.string()),
         "feasible": pa.array(feasible, pa.bool_()),
+        "metric": pa.array(np.repeat(object_array([s.metric for s in sets]), counts).tolist(), pa.string()),
     }
     for name in SCORE_FIELDS:
         values = [np.append(getattr(s.scores, name), getattr(s.expert_scores, name)) for s in sets]
@@ -115,11 +111,9 @@ def load_positives(dataset: Dataset, split: str, log: str) -> dict[str, ScenePos
     """Positive sets of every scene of one log (the pools stage reads them shard by shard).
 
     Scenes that failed (no metric cache) are absent — they are in ``failures`` (stage positives);
-    scenes with no feasible entry are present with P = 0. A shard without its done marker (a run
-    killed or redone mid-way) is refused rather than read half-current.
+    scenes with no feasible entry are present with P = 0. A shard without its marker is refused.
     """
     path = dataset.shard_path(TABLE, log, {"split": split})
-    if dataset.done_record(STAGE, log) is None or not path.is_file():
-        raise NoDataError(f"{dataset.root}: no complete positives for log {log!r} (split {split!r}); "
-                          "run `clear-data positives`")
+    if dataset.marker(STAGE.name, log) is None or not path.is_file():
+        raise NoDataError(f"{dataset.root}: no complete positives for log {log!r} (split {split!r}); run `{STAGE.command}`")
     return scene_positives_from_table(dataset.read_shard(TABLE, log, {"split": split}), str(path))

@@ -16,14 +16,7 @@ from clear_data.errors import MapError
 from clear_data.synth.curves import offset_polygon
 from clear_data.synth.network import Chain, Network
 from clear_data.synth.params import BOUNDARY_DIVIDER, BOUNDARY_EDGE
-from clear_data.synth.records import (
-    Area,
-    Boundary,
-    FidCounter,
-    Lane,
-    Roadblock,
-    Sidewalk,
-)
+from clear_data.synth.records import Area, Boundary, FidCounter, Lane, Roadblock, Sidewalk
 
 SIDEWALK_OVERRUN = 5.0  # m a sidewalk reaches past the mouth, to meet the crosswalk
 

@@ -1,17 +1,28 @@
-"""Human-readable description of a dataset: tables, declared schemas, row counts."""
+"""Human-readable description of a dataset: tables, declared schemas, row counts, unfinished stages."""
 
 from __future__ import annotations
 
 import pyarrow.parquet as pq
 
-from clear_data.tables.io import Dataset
+from clear_data.errors import NoDataError
+from clear_data.tables.dataset import Dataset
 from clear_data.tables.schema import load_schema
 
 
-def describe(dataset: Dataset) -> str:
+def describe(dataset: Dataset, schemas: bool = True) -> str:
+    if not dataset.root.is_dir():
+        raise NoDataError(f"{dataset.root}: no such dataset directory")
     manifest = dataset.manifest()
     lines = [f"dataset {dataset.root}  (code {manifest.get('code_version', '?')})"]
-    for table in dataset.present_tables():
+    incomplete = dataset.incomplete()
+    if incomplete:
+        lines.append("incomplete shards (staged, or built from inputs that have changed; rerun their stage):")
+        lines += [f"  {stage}: {len(shards)} ({', '.join(shards[:4])}{', …' if len(shards) > 4 else ''})"
+                  for stage, shards in incomplete.items()]
+    tables = dataset.present_tables()
+    if not tables:
+        lines.append("no complete tables yet")
+    for table in tables:
         schema = load_schema(table)
         files = dataset.files(table)
         rows = sum(pq.read_metadata(p).num_rows for p in files)
@@ -20,6 +31,8 @@ def describe(dataset: Dataset) -> str:
         lines.append(f"\n{table}  v{schema.version}: {rows} rows in {len(files)} shards{parts}")
         if schema.doc:
             lines.append(f"  {schema.doc}")
+        if not schemas:
+            continue
         for f in schema.fields:
             unit = f" [{f.unit}]" if f.unit else ""
             shape = f" shape {tuple('*' if d is None else d for d in f.shape)}" if f.shape else ""

@@ -1,14 +1,16 @@
-"""DuckDB over a dataset: one view per declared table present on disk, plus a few joins.
+"""DuckDB over a dataset: one view per declared table with complete shards, plus a few joins.
 
-Views are generated from ``schemas/``: partition columns get their declared types, so
-``split`` or ``location`` behave like ordinary columns in SQL.
+Views are generated from ``schemas/`` over the files that valid markers list (never a staged or
+stale shard); partition columns get their declared types, so ``split`` or ``location`` behave
+like ordinary columns in SQL.
 """
 
 from __future__ import annotations
 
 import duckdb
 
-from clear_data.tables.io import Dataset
+from clear_data.errors import ConfigError, NoDataError, QueryError
+from clear_data.tables.dataset import Dataset
 from clear_data.tables.schema import load_schema
 
 _DUCK_TYPES = {"string": "VARCHAR", "int64": "BIGINT", "int32": "INTEGER", "bool": "BOOLEAN", "float64": "DOUBLE"}
@@ -41,17 +43,19 @@ def _literal(path: str) -> str:
 
 
 def connect(dataset: Dataset, database: str = ":memory:") -> duckdb.DuckDBPyConnection:
+    if not dataset.root.is_dir():
+        raise NoDataError(f"{dataset.root}: no such dataset directory")
     con = duckdb.connect(database)
     present = set()
     for table in dataset.present_tables():
         schema = load_schema(table)
         dataset.scan(table)  # validates every shard footer against the declared schema
-        glob = str(dataset.root / table / "**" / "*.parquet")
+        files = "[" + ", ".join(_literal(str(p)) for p in dataset.files(table)) + "]"
         if schema.partition_by:
             types = ", ".join(f"{k}: '{_DUCK_TYPES[_type_name(schema, k)]}'" for k in schema.partition_by)
-            source = f"read_parquet({_literal(glob)}, hive_partitioning = true, hive_types = {{{types}}})"
+            source = f"read_parquet({files}, hive_partitioning = true, hive_types = {{{types}}})"
         else:
-            source = f"read_parquet({_literal(glob)})"
+            source = f"read_parquet({files})"
         columns = ", ".join(f'"{n}"' for n in schema.names)  # declared column order
         con.execute(f'CREATE VIEW "{table}" AS SELECT {columns} FROM {source}')
         present.add(table)
@@ -67,5 +71,27 @@ def _type_name(schema, column: str) -> str:
 
 
 def query(dataset: Dataset, sql: str):
-    """Run ``sql`` and return a pyarrow Table."""
-    return connect(dataset).sql(sql).to_arrow_table()
+    """Run ``sql`` and return a pyarrow Table; an SQL mistake is a one-line :class:`QueryError`."""
+    con = connect(dataset)
+    try:
+        return con.sql(sql).to_arrow_table()
+    except duckdb.Error as exc:
+        views = ", ".join(sorted(r[0] for r in con.execute("SELECT view_name FROM duckdb_views() WHERE NOT internal").fetchall()))
+        first = str(exc).strip().splitlines()[0]
+        raise QueryError(f"{first} (views: {views or 'none'})") from None
+
+
+def select_scenes(dataset: Dataset, where: str | None, flag: str = "--scenes") -> dict[str, tuple[str, tuple[str, ...]]]:
+    """log → (split, sorted scene tokens) of the scenes matching the SQL ``where`` clause over ``scenes``."""
+    if not dataset.has_table("scenes"):
+        raise NoDataError(f"{dataset.root}: no scenes table; run `clear-data ingest` first")
+    sql = "SELECT log_name, split, scene_token FROM scenes" + (f" WHERE ({where})" if where else "")
+    try:
+        rows = connect(dataset).execute(sql + " ORDER BY log_name, scene_token").fetchall()
+    except duckdb.Error as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise ConfigError(f"{flag} {where!r} is not a valid WHERE clause over the scenes table: {first}") from None
+    out: dict[str, tuple[str, list[str]]] = {}
+    for log, split, token in rows:
+        out.setdefault(log, (split, []))[1].append(token)
+    return {log: (split, tuple(tokens)) for log, (split, tokens) in out.items()}

@@ -5,34 +5,34 @@ The torch twin of the PCA codec lives in :mod:`clear_models.pca_codec` (imports 
 
 from clear_data.trajectory.kinematic import KinematicSample, sample_trajectories
 from clear_data.trajectory.maneuvers import (
-                                             MANEUVER_NAMES,
-                                             Maneuver,
-                                             ManeuverConfig,
-                                             ManeuverFeatures,
-                                             classify_features,
-                                             classify_maneuvers,
-                                             maneuver_features,
-                                             maneuver_names,
+    MANEUVER_NAMES,
+    Maneuver,
+    ManeuverConfig,
+    ManeuverFeatures,
+    classify_features,
+    classify_maneuvers,
+    maneuver_features,
+    maneuver_names,
 )
 from clear_data.trajectory.pca import (
-                                             PcaBasis,
-                                             ReconstructionErrors,
-                                             decode,
-                                             encode,
-                                             fit_pca,
-                                             pose_features,
-                                             reconstruction_errors,
-                                             unwrap_headings,
+    PcaBasis,
+    ReconstructionErrors,
+    decode,
+    encode,
+    fit_pca,
+    pose_features,
+    reconstruction_errors,
+    unwrap_headings,
 )
 from clear_data.trajectory.vocabulary import (
-                                             KMeansConfig,
-                                             KMeansResult,
-                                             Vocabulary,
-                                             assign,
-                                             build_vocabulary,
-                                             kmeans,
-                                             kmeans_plus_plus,
-                                             trajectory_features,
+    KMeansConfig,
+    KMeansResult,
+    Vocabulary,
+    assign,
+    build_vocabulary,
+    kmeans,
+    kmeans_plus_plus,
+    trajectory_features,
 )
 
 __all__ = [

@@ -48,3 +48,12 @@ def read_expert_futures(dataset: Dataset, splits: tuple[str, ...] | None = None,
         poses,
         np.hypot(velocity[:, 0], velocity[:, 1]),
     )
+
+
+def read_log_experts(dataset: Dataset, split: str, log: str) -> dict[str, tuple[np.ndarray, str]]:
+    """scene_token → (expert future (8, 3), maneuver) of one log's scenes."""
+    table = dataset.read_shard("scenes", log, {"split": split}, columns=["scene_token", "future_poses", "maneuver"])
+    poses = list_array_to_numpy(table.column("future_poses"), (8, 3), "scenes.future_poses")  # (S, 8, 3)
+    tokens = table.column("scene_token").to_pylist()
+    maneuvers = table.column("maneuver").to_pylist()
+    return {t: (poses[i], m) for i, (t, m) in enumerate(zip(tokens, maneuvers))}

@@ -66,11 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{SET_A} not available")
         return 1
     from clear_data.pdm.scoring.batch import scoring_context
-    from clear_data.pdm.scoring.evaluate import (
-        PreviousFrame,
-        score_candidates,
-        with_extended_comfort,
-    )
+    from clear_data.pdm.scoring.evaluate import PreviousFrame, score_candidates, with_extended_comfort
     from clear_data.pdm.versions import EPDMS, PDMS
 
     with tempfile.TemporaryDirectory() as work:

@@ -50,11 +50,7 @@ def _scenes(work: Path):
 def _stages(scene, map_api, drivable, index, version) -> dict[str, float]:
     """One PDM-Closed call split into its stages (same calls as ``pdm_closed.plan``)."""
     from clear_data.pdm.closed import proposals as prop
-    from clear_data.pdm.closed.centerline import (
-        centerline_lanes,
-        discrete_centerline,
-        starting_lane,
-    )
+    from clear_data.pdm.closed.centerline import centerline_lanes, discrete_centerline, starting_lane
     from clear_data.pdm.closed.forecast import closed_observation
     from clear_data.pdm.closed.route import correct_route, load_route
     from clear_data.pdm.scoring.batch import ScoringContext

@@ -63,12 +63,7 @@ def per_scene(root: Path, scenes: int) -> dict[str, float]:
     from clear_data.pdm.scoring.evaluate import score_candidates
     from clear_data.pdm.versions import PDMS as metric
     from clear_data.pools.generator import GeneratorScene
-    from clear_data.pools.labels import (
-        k_opt,
-        scheme_geometry,
-        scheme_stats,
-        scheme_values,
-    )
+    from clear_data.pools.labels import k_opt, scheme_geometry, scheme_stats, scheme_values
     from clear_data.pools.pool import build_pool
     from clear_data.pools.tables import candidates_table, labels_table, schemes_table
     from clear_data.tables import Dataset, write_parquet

@@ -20,11 +20,7 @@ from clear_data.pdm.cache.observation import gt_observation
 from clear_data.pdm.closed.planner import ProposalScorer, pdm_closed_trajectory
 from clear_data.pdm.config import STATE_SIZE, PdmConfig
 from clear_data.pdm.records import DrivableMap, EgoState, Observation, SceneInputs
-from clear_data.pdm.spatial.drivable import (
-    DrivableIndex,
-    build_drivable_map,
-    index_drivable_map,
-)
+from clear_data.pdm.spatial.drivable import DrivableIndex, build_drivable_map, index_drivable_map
 
 ORIGINAL, SYNTHETIC = 0, 1  # navsim SceneFrameType
 

@@ -18,13 +18,7 @@ import shapely
 from clear_data.errors import SceneError
 from clear_data.geometry import box_corners, ego_corners
 from clear_data.maps.api import MapApi
-from clear_data.pdm.cache.metric_cache import (
-    ORIGINAL,
-    SYNTHETIC,
-    EgoPast,
-    MetricCache,
-    build_metric_cache,
-)
+from clear_data.pdm.cache.metric_cache import ORIGINAL, SYNTHETIC, EgoPast, MetricCache, build_metric_cache
 from clear_data.pdm.cache.observation import gt_observation, red_lights_from_status
 from clear_data.pdm.closed.planner import ProposalScorer
 from clear_data.pdm.closed.route import load_route

@@ -17,11 +17,7 @@ from clear_data.errors import ShapeError
 from clear_data.geometry import ego_center_pose
 from clear_data.maps.api import MapApi
 from clear_data.pdm.closed import proposals as prop
-from clear_data.pdm.closed.centerline import (
-    centerline_lanes,
-    discrete_centerline,
-    starting_lane,
-)
+from clear_data.pdm.closed.centerline import centerline_lanes, discrete_centerline, starting_lane
 from clear_data.pdm.closed.forecast import ClosedObservation, closed_observation
 from clear_data.pdm.closed.route import RouteDicts, correct_route, lane_id, load_route
 from clear_data.pdm.config import PDM_CLOSED_SAMPLING, PdmConfig

@@ -20,12 +20,7 @@ from clear_data.pdm.records import Observation
 from clear_data.pdm.scoring.areas import EgoAreas, ego_areas
 from clear_data.pdm.scoring.boxes import ObjectBoxes, object_boxes, overlapping_pairs
 from clear_data.pdm.scoring.footprint import CENTER, EgoFootprint, ego_footprint
-from clear_data.pdm.spatial.drivable import (
-    DrivableIndex,
-    any_bit,
-    index_drivable_map,
-    is_in_layer,
-)
+from clear_data.pdm.spatial.drivable import DrivableIndex, any_bit, index_drivable_map, is_in_layer
 from clear_data.pdm.spatial.path import PDMPath
 
 

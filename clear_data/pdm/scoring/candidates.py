@@ -36,9 +36,13 @@ def read_candidates(path: Path) -> Candidates:
     """Columns scene_token (string), candidate_id (int64), poses (list of 8 [x, y, heading])."""
     path = Path(path)
     try:
-        table = pq.read_table(path, columns=["scene_token", "candidate_id", "poses"])
-    except (OSError, pa.ArrowInvalid, KeyError) as exc:
-        raise CandidateError(f"{path}: cannot read scene_token, candidate_id, poses", [str(exc)]) from None
+        schema = pq.read_schema(path)
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise CandidateError(f"{path}: not a readable parquet file", [str(exc).splitlines()[0]]) from None
+    missing = [c for c in ("scene_token", "candidate_id", "poses") if c not in schema.names]
+    if missing:
+        raise CandidateError(f"{path}: missing columns {missing} (have {schema.names})", missing)
+    table = pq.read_table(path, columns=["scene_token", "candidate_id", "poses"])
     if table.column("scene_token").null_count or table.column("candidate_id").null_count:
         raise CandidateError(f"{path}: null scene_token or candidate_id", ["(nulls present)"])
     if not pa.types.is_integer(table.schema.field("candidate_id").type):

@@ -11,18 +11,8 @@ solids (boxes, shading), signals (signal hardware, lamps), scene (per-map cache)
 frame (render_frame, write_log_images).
 """
 
-from clear_data.synth.render.camera import (
-           NATIVE_SIZE,
-           camera_model,
-           scaled_intrinsic,
-           with_image_size,
-)
-from clear_data.synth.render.frame import (
-           FRONT_CAMERAS,
-           render_arrays,
-           render_frame,
-           write_log_images,
-)
+from clear_data.synth.render.camera import NATIVE_SIZE, camera_model, scaled_intrinsic, with_image_size
+from clear_data.synth.render.frame import FRONT_CAMERAS, render_arrays, render_frame, write_log_images
 
 __all__ = ["FRONT_CAMERAS", "NATIVE_SIZE", "camera_model", "render_arrays", "render_frame", "scaled_intrinsic",
            "with_image_size", "write_log_images"]

@@ -11,11 +11,7 @@ import weakref
 from dataclasses import dataclass
 
 from clear_data.synth.records import SynthMap
-from clear_data.synth.render.markings import (
-    add_crosswalks,
-    add_lane_lines,
-    add_stop_lines,
-)
+from clear_data.synth.render.markings import add_crosswalks, add_lane_lines, add_stop_lines
 from clear_data.synth.render.polygons import PolygonBuilder, PolygonSet
 from clear_data.synth.render.signals import SignalProps, build_signals
 from clear_data.synth.render.surfaces import add_roads, add_sidewalks

@@ -14,12 +14,7 @@ import numpy as np
 from clear_data.geometry import EGO_HALF_LENGTH, EGO_HALF_WIDTH, polygon_centroid
 from clear_data.pdm.config import HEADING, VX, VY, X, Y
 from clear_data.pdm.scoring.batch import MetricResult, SimulatedBatch
-from clear_data.pdm.scoring.boxes import (
-    BEHIND_RAD,
-    STOPPED_SPEED_MPS,
-    first_per_group,
-    relative_angle,
-)
+from clear_data.pdm.scoring.boxes import BEHIND_RAD, STOPPED_SPEED_MPS, first_per_group, relative_angle
 from clear_data.pdm.scoring.footprint import FRONT_LEFT, FRONT_RIGHT
 from clear_data.pdm.scoring.overlap import front_edge_intersects
 

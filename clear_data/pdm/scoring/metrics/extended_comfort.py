@@ -11,12 +11,7 @@ import numpy as np
 
 from clear_data.errors import ConfigError, ShapeError
 from clear_data.pdm.config import AX, AY, HEADING, STATE_SIZE
-from clear_data.pdm.scoring.metrics.history_comfort import (
-    jerk,
-    smoothed_acceleration,
-    time_step,
-    yaw_derivative,
-)
+from clear_data.pdm.scoring.metrics.history_comfort import jerk, smoothed_acceleration, time_step, yaw_derivative
 
 ACCELERATION_RMS = 0.7  # m/s²
 JERK_RMS = 0.5  # m/s³

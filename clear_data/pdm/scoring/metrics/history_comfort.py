@@ -13,14 +13,7 @@ import numpy as np
 
 from clear_data.errors import ShapeError
 from clear_data.geometry import EGO_REAR_AXLE_TO_CENTER
-from clear_data.pdm.config import (
-    ANGULAR_ACCEL,
-    ANGULAR_VEL,
-    AX,
-    AY,
-    HEADING,
-    STATE_SIZE,
-)
+from clear_data.pdm.config import ANGULAR_ACCEL, ANGULAR_VEL, AX, AY, HEADING, STATE_SIZE
 from clear_data.pdm.scoring.batch import MetricResult, SimulatedBatch, never_failed
 from clear_data.pdm.scoring.metrics.comfort import (
     MAX_ABS_LAT_ACCEL,

@@ -14,14 +14,7 @@ from clear_data.errors import ShapeError
 from clear_data.geometry import polygon_centroid
 from clear_data.pdm.config import HEADING, VX, VY, X, Y
 from clear_data.pdm.scoring.batch import MetricResult, SimulatedBatch
-from clear_data.pdm.scoring.boxes import (
-    AHEAD_RAD,
-    BEHIND_RAD,
-    boxes_overlap,
-    first_per_group,
-    near_pairs,
-    relative_angle,
-)
+from clear_data.pdm.scoring.boxes import AHEAD_RAD, BEHIND_RAD, boxes_overlap, first_per_group, near_pairs, relative_angle
 
 FUTURE_STEPS = (0, 3, 6, 9)  # np.arange(0, int(1.0 / 0.1), 3)
 
