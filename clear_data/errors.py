@@ -59,3 +59,22 @@ class ConfigError(ClearDataError):
 
 class QueryError(ClearDataError):
     """An SQL query over a dataset is not valid (names the first line of duckdb's message and the views)."""
+
+
+class JobInterrupted(BaseException):
+    """SIGINT / SIGTERM stopped a job; ``summary`` holds the shards that completed before it.
+
+    Not a ClearDataError (nothing was wrong with the input) and, like KeyboardInterrupt, not an
+    Exception, so no ``except Exception`` can swallow it.
+    """
+
+    def __init__(self, signum: int, summary=None):
+        import signal
+
+        self.signum = signum
+        self.summary = summary
+        super().__init__(f"interrupted by {signal.Signals(signum).name}")
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum  # 130 for SIGINT, 143 for SIGTERM, as a shell reports them

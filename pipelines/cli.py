@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from clear_data import __version__
-from clear_data.errors import ClearDataError
+from clear_data.errors import ClearDataError, JobInterrupted
 
 
 class _Help(argparse.RawDescriptionHelpFormatter):
@@ -102,10 +102,9 @@ def _sql(args) -> int:
 
     result = query(Dataset(args.dataset), args.query)
     if args.format == "table":
-        import polars as pl  # only for its table printer
+        import duckdb
 
-        with pl.Config(tbl_rows=args.max_rows, tbl_cols=-1, fmt_str_lengths=40, tbl_width_chars=160):
-            print(pl.from_arrow(result))
+        duckdb.from_arrow(result).show(max_rows=args.max_rows, max_width=160)
     else:
         import pyarrow.csv as pacsv
 
@@ -310,8 +309,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from clear_data.jobs import JobInterrupted
-
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

@@ -65,6 +65,9 @@ def run(config: PcaConfig) -> PcaSummary:
     start = time.perf_counter()
     dataset = Dataset(config.dataset)
     logs = {log: split for log, (split, _) in log_shards(dataset).items() if config.splits is None or split in config.splits}
+    if not logs:
+        raise NoDataError(f"{dataset.root}: no ingested scenes{' in splits ' + str(list(config.splits)) if config.splits else ''}; "
+                          f"run `{INGEST.command}` first")
     inputs = {"config": digest_json({**asdict(config), "dataset": None}), "code": __version__}
     for log in sorted(logs):
         inputs.update(dataset.upstream(INGEST.name, log, INGEST.command))

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from clear_data import __version__
-from clear_data.errors import ConfigError
+from clear_data.errors import ConfigError, NoDataError
 from clear_data.navsim.stage import INGEST
 from clear_data.tables import Dataset, digest_json
 from clear_data.trajectory.experts import read_expert_futures
@@ -63,6 +63,9 @@ def run(config: VocabularyConfig) -> VocabularySummary:
     start = time.perf_counter()
     dataset = Dataset(config.dataset)
     logs = {log: split for log, (split, _) in log_shards(dataset).items() if config.splits is None or split in config.splits}
+    if not logs:
+        raise NoDataError(f"{dataset.root}: no ingested scenes{' in splits ' + str(list(config.splits)) if config.splits else ''}; "
+                          f"run `{INGEST.command}` first")
     inputs = {"config": digest_json({**vars(config), "dataset": None, "maneuvers": vars(config.maneuvers)}), "code": __version__}
     for log in sorted(logs):
         inputs.update(dataset.upstream(INGEST.name, log, INGEST.command))

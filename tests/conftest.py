@@ -76,3 +76,25 @@ def commit_vocabulary(dataset, vocab, speed0, size: int) -> None:
     writer = dataset.begin(VOCABULARY.name, vocabulary_shard(size))
     writer.write("vocabulary", vocabulary_table(vocab, speed0, ManeuverConfig())[0], {"size": str(size)}, "vocabulary")
     writer.commit({"config": f"test vocabulary {size}"}, {"size": size})
+
+
+@pytest.fixture(scope="session")
+def pipeline_dataset(world_dataset, tmp_path_factory):
+    """``world_dataset`` after every stage through the real jobs: both metric caches, a 16-entry
+    vocabulary, positives (P = 4), PCA and pools on a small grid — a dataset with every table."""
+    import shutil
+
+    from clear_data.pools.schemes import SchemeGrid
+    from clear_data.tables import Dataset
+    from pipelines import metric_cache, pca, pools, positives, vocabulary
+
+    root = tmp_path_factory.mktemp("pipeline") / "ds"
+    shutil.copytree(world_dataset.root, root)
+    for version in ("pdms", "epdms"):
+        metric_cache.run(metric_cache.MetricCacheConfig(root, version, progress=False))
+    vocabulary.run(vocabulary.VocabularyConfig(root, size=16, max_iter=10))
+    positives.run(positives.PositivesConfig(root, max_positives=4, progress=False))
+    pca.run(pca.PcaConfig(root, n_components=4))
+    config = pools.PoolsConfig.from_toml(root, grid=SchemeGrid(alphas=(0.0, 1.0), sizes=(4,)), metric="both", progress=False)
+    assert pools.run(config).exit_code == 0
+    return Dataset(root)

@@ -25,24 +25,11 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 
 from tqdm.auto import tqdm
 
-from clear_data.errors import ClearDataError, ConfigError
+from clear_data.errors import ClearDataError, ConfigError, JobInterrupted
 from clear_data.jobs.summary import JobSummary, ShardResult
 
 BACKENDS = ("loky", "ray")
 _POLL_S = 0.2  # how often the parent drains progress reports while tasks run
-
-
-class JobInterrupted(BaseException):
-    """SIGINT / SIGTERM stopped a job; ``summary`` holds the shards that completed before it."""
-
-    def __init__(self, signum: int, summary: JobSummary | None = None):
-        self.signum = signum
-        self.summary = summary
-        super().__init__(f"interrupted by {signal.Signals(signum).name}")
-
-    @property
-    def exit_code(self) -> int:
-        return 128 + self.signum  # 130 for SIGINT, 143 for SIGTERM, as a shell reports them
 
 
 def guarded(task: Callable[..., ShardResult], shard: str, *args, progress: Callable[[int], None]) -> ShardResult:

@@ -55,23 +55,24 @@ def _score_arrays(scores: dict[str, np.ndarray], computed: Sequence[str], n: int
     return out
 
 
+def _scheme_rows(pools: Sequence[ScenePool], log_name: str, grid: SchemeGrid, per_scene: int, ids: np.ndarray) -> dict:
+    """The columns every pool table starts with: scene, log, and the scheme of each row (``ids`` (R,))."""
+    alpha, sizes = grid.scheme_arrays()
+    return {"scene_token": pa.array(np.repeat([p.scene_token for p in pools], per_scene).tolist(), pa.string()),
+            "log_name": _strings(log_name, len(ids)), "scheme_id": pa.array(ids, pa.int64()),
+            "alpha": pa.array(alpha[ids], pa.float64()), "n": pa.array(sizes[ids], pa.int64())}
+
+
 def candidates_table(pools: Sequence[ScenePool], log_name: str, grid: SchemeGrid, generator: str,
                      computed: Sequence[str]) -> pa.Table:
     _check(pools)
-    m = grid.total_candidates
-    rows = m * len(pools)
-    alpha, sizes = grid.scheme_arrays()
-    scheme_index = np.concatenate([p.scheme_index for p in pools])  # (R,)
+    rows = grid.total_candidates * len(pools)
 
     def cat(name: str) -> np.ndarray:
         return np.concatenate([getattr(p, name) for p in pools])
 
     data = {
-        "scene_token": pa.array(np.repeat([p.scene_token for p in pools], m).tolist(), pa.string()),
-        "log_name": _strings(log_name, rows),
-        "scheme_id": pa.array(scheme_index, pa.int64()),
-        "alpha": pa.array(alpha[scheme_index], pa.float64()),
-        "n": pa.array(sizes[scheme_index], pa.int64()),
+        **_scheme_rows(pools, log_name, grid, grid.total_candidates, cat("scheme_index")),
         "candidate_index": pa.array(cat("candidate_index"), pa.int64()),
         "poses": nested(cat("poses"), pa.float64()),
         "anchor": pa.array(cat("anchor"), pa.int64()),
@@ -89,14 +90,8 @@ def schemes_table(pools: Sequence[ScenePool], log_name: str, grid: SchemeGrid, c
     _check(pools)
     s = grid.num_schemes
     rows = s * len(pools)
-    alpha, sizes = grid.scheme_arrays()
-    ids = np.tile(np.arange(s, dtype=np.int64), len(pools))
     data = {
-        "scene_token": pa.array(np.repeat([p.scene_token for p in pools], s).tolist(), pa.string()),
-        "log_name": _strings(log_name, rows),
-        "scheme_id": pa.array(ids, pa.int64()),
-        "alpha": pa.array(alpha[ids], pa.float64()),
-        "n": pa.array(sizes[ids], pa.int64()),
+        **_scheme_rows(pools, log_name, grid, s, np.tile(np.arange(s, dtype=np.int64), len(pools))),
         "seed": pa.array(np.concatenate([p.seeds for p in pools]), pa.int64()),
         "metrics": _strings(metrics_label(computed), rows),
     }

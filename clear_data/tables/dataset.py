@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pyarrow as pa
-import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from clear_data.errors import NoDataError, SchemaError
@@ -69,13 +68,7 @@ class Dataset:
     def marker(self, stage: str, shard: str) -> Marker | None:
         """The shard's marker if every file it lists is in place with its size, else None."""
         marker = read_marker(marker_path(self.root, stage, shard))
-        if marker is None:
-            return None
-        for f in marker.files:
-            target = self.root / f.path
-            if not target.is_file() or target.stat().st_size != f.bytes:
-                return None
-        return marker
+        return marker if marker is not None and self._intact(marker) else None
 
     def markers(self, stage: str | None = None) -> list[Marker]:
         """Every marker on disk (of ``stage``), valid or not, in (stage, shard) order."""
@@ -122,10 +115,10 @@ class Dataset:
             todo += [m.key for m in everything if key in m.inputs]
         return removed
 
-    def valid_markers(self) -> list[Marker]:
+    def valid_markers(self, markers: list[Marker] | None = None) -> list[Marker]:
         """Markers whose files are intact and whose upstream shards are the ones they were built from."""
-        raw = self.markers()
-        intact = {m.key: m for m in raw if self.marker(m.stage, m.shard) is not None}
+        raw = self.markers() if markers is None else markers
+        intact = {m.key: m for m in raw if self._intact(m)}
         valid: dict[str, Marker] = {}
 
         def ok(key: str, seen: frozenset = frozenset()) -> bool:
@@ -143,36 +136,60 @@ class Dataset:
 
         return [m for m in raw if ok(m.key)]
 
+    def _intact(self, marker: Marker) -> bool:
+        for f in marker.files:
+            target = self.root / f.path
+            if not target.is_file() or target.stat().st_size != f.bytes:
+                return False
+        return True
+
     # -- reading ----------------------------------------------------------------------------
-    def files(self, table: str) -> list[Path]:
-        """Committed files of ``table`` that a valid marker lists, in path order.
+    def committed(self) -> dict[str, list[Path]]:
+        """Table → its committed files that a valid marker lists, in path order (one pass over the markers).
 
         A file that a marker lists but that changed on disk afterwards (size) is refused loudly:
         silently leaving a shard out would hand a reader part of a table.
         """
-        for m in self.markers():
+        markers = self.markers()
+        for m in markers:
             for f in m.files:
                 target = self.root / f.path
-                if f.table == table and (not target.is_file() or target.stat().st_size != f.bytes):
+                if not target.is_file() or target.stat().st_size != f.bytes:
                     got = f"{target.stat().st_size} bytes" if target.is_file() else "missing"
                     raise SchemaError(f"{target}: changed on disk after stage {m.stage!r} committed it ({got}, committed "
                                       f"{f.bytes} bytes); rerun that stage to rebuild shard {m.shard!r}")
-        return sorted(self.root / f.path for m in self.valid_markers() for f in m.files if f.table == table)
+        out: dict[str, list[Path]] = {}
+        for m in self.valid_markers(markers):
+            for f in m.files:
+                out.setdefault(f.table, []).append(self.root / f.path)
+        return {table: sorted(paths) for table, paths in sorted(out.items())}
+
+    def files(self, table: str) -> list[Path]:
+        """Committed files of ``table`` (see :meth:`committed`)."""
+        return self.committed().get(table, [])
 
     def has_table(self, table: str) -> bool:
         return bool(self.files(table))
 
     def present_tables(self) -> list[str]:
-        return sorted({f.table for m in self.valid_markers() for f in m.files})
+        return list(self.committed())
 
-    def scan(self, table: str) -> ds.Dataset:
-        """A pyarrow dataset over every committed shard of ``table``; each shard's footer is checked first."""
+    def checked_files(self, table: str, files: list[Path] | None = None) -> list[Path]:
+        """The committed files of ``table``, each shard's footer checked against the declared schema."""
         schema = load_schema(table)
-        files = self.files(table)
+        files = self.files(table) if files is None else files
         if not files:
             raise NoDataError(f"{self.root}: table {table!r} has no complete shards (run the stage that writes it)")
         for path in files:
             schema.check_read(pq.read_schema(path), str(path), partitioned=True)
+        return files
+
+    def scan(self, table: str):
+        """A ``pyarrow.dataset.Dataset`` over every committed shard of ``table`` (footers checked)."""
+        import pyarrow.dataset as ds  # ~0.5 s to import: only for readers that scan
+
+        schema = load_schema(table)
+        files = self.checked_files(table)
         partitioning = None
         if schema.partition_by:
             part_schema = pa.schema([schema.arrow.field(k) for k in schema.partition_by])
@@ -192,8 +209,9 @@ class Dataset:
         staging = self.root / STAGING_DIR
         for folder in sorted(staging.glob("*/*")) if staging.is_dir() else ():
             out.setdefault(folder.parent.name, []).append(folder.name)
-        valid = {m.key for m in self.valid_markers()}
-        for m in self.markers():
+        markers = self.markers()
+        valid = {m.key for m in self.valid_markers(markers)}
+        for m in markers:
             if m.key not in valid:
                 out.setdefault(m.stage, []).append(m.shard)
         return {k: sorted(set(v)) for k, v in sorted(out.items())}

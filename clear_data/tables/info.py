@@ -19,14 +19,13 @@ def describe(dataset: Dataset, schemas: bool = True) -> str:
         lines.append("incomplete shards (staged, or built from inputs that have changed; rerun their stage):")
         lines += [f"  {stage}: {len(shards)} ({', '.join(shards[:4])}{', …' if len(shards) > 4 else ''})"
                   for stage, shards in incomplete.items()]
-    tables = dataset.present_tables()
-    if not tables:
+    committed = dataset.committed()
+    if not committed:
         lines.append("no complete tables yet")
-    for table in tables:
+    for table, paths in committed.items():
         schema = load_schema(table)
-        files = dataset.files(table)
+        files = dataset.checked_files(table, paths)  # raises if any shard drifted from its schema
         rows = sum(pq.read_metadata(p).num_rows for p in files)
-        dataset.scan(table)  # raises if any shard drifted from its schema
         parts = f", partitioned by {', '.join(schema.partition_by)}" if schema.partition_by else ""
         lines.append(f"\n{table}  v{schema.version}: {rows} rows in {len(files)} shards{parts}")
         if schema.doc:

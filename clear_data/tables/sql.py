@@ -47,10 +47,9 @@ def connect(dataset: Dataset, database: str = ":memory:") -> duckdb.DuckDBPyConn
         raise NoDataError(f"{dataset.root}: no such dataset directory")
     con = duckdb.connect(database)
     present = set()
-    for table in dataset.present_tables():
+    for table, paths in dataset.committed().items():
         schema = load_schema(table)
-        dataset.scan(table)  # validates every shard footer against the declared schema
-        files = "[" + ", ".join(_literal(str(p)) for p in dataset.files(table)) + "]"
+        files = "[" + ", ".join(_literal(str(p)) for p in dataset.checked_files(table, paths)) + "]"
         if schema.partition_by:
             types = ", ".join(f"{k}: '{_DUCK_TYPES[_type_name(schema, k)]}'" for k in schema.partition_by)
             source = f"read_parquet({files}, hive_partitioning = true, hive_types = {{{types}}})"

@@ -8,6 +8,12 @@ them. Each consumer streams its row groups in record batches (only the projected
 through a shuffle buffer seeded with ``(seed, epoch, consumer)``: the same seed, epoch and layout
 give the same order, whatever the timing of workers.
 
+Every table comes through whole: a null value is filled (NaN for floats and float lists of a
+declared shape, 0 for integers, "" for strings, False for booleans) and the row gains
+``"<column>__valid"`` (bool) for each nullable column, so a batch never holds ``None``. Rows keep
+ragged lists (``roadblock_ids``, metric-cache arrays) as lists; :func:`collate` stacks what stacks
+and keeps the rest as lists (``DataLoader(stream, collate_fn=collate)``).
+
 Resuming mid-epoch: every row carries ``row[POSITION_KEY] = [consumer, offset, num_workers]``
 (``offset`` = rows that consumer yielded before it). The training loop calls
 ``stream.record(batch)`` on each batch it *consumed*; ``state_dict()`` then holds the consumed
@@ -25,6 +31,7 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.dataset as ds
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
@@ -45,10 +52,44 @@ class Unit:
     num_rows: int  # from the footer, before row-level filtering
 
 
-def column_to_numpy(array: pa.Array) -> np.ndarray | list:
-    """Arrow column → (N, *shape) numpy when list lengths are uniform, else a list of per-row arrays."""
+VALID_SUFFIX = "__valid"
+
+
+def _fill_value(kind: pa.DataType):
+    if pa.types.is_floating(kind):
+        return float("nan")
+    if pa.types.is_integer(kind):
+        return 0
+    if pa.types.is_boolean(kind):
+        return False
+    if pa.types.is_string(kind) or pa.types.is_large_string(kind):
+        return ""
+    return None
+
+
+def _filled(array: pa.Array, shape: tuple | None) -> pa.Array:
+    """Nulls replaced by the column's fill value (list rows: a NaN list of the declared ``shape``)."""
+    kind = array.type
+    if pa.types.is_list(kind) or pa.types.is_large_list(kind):
+        leaf = kind
+        while pa.types.is_list(leaf) or pa.types.is_large_list(leaf):
+            leaf = leaf.value_type
+        if shape and all(d is not None for d in shape) and pa.types.is_floating(leaf):
+            return pc.fill_null(array, pa.scalar(np.full(shape, np.nan).tolist(), kind))
+        return pc.fill_null(array, pa.scalar([], kind))
+    fill = _fill_value(kind)
+    return pc.fill_null(array, pa.scalar(fill, kind)) if fill is not None else array
+
+
+def column_to_numpy(array: pa.Array, shape: tuple | None = None) -> np.ndarray | list:
+    """Arrow column → (N, *shape) numpy when list lengths are uniform, else a list of per-row arrays.
+
+    Nulls are filled first (see the module docstring); ``shape``: the declared shape of a list column.
+    """
     if isinstance(array, pa.ChunkedArray):
         array = array.combine_chunks()
+    if array.null_count:
+        array = _filled(array, shape)
     kind = array.type
     if pa.types.is_string(kind) or pa.types.is_large_string(kind):
         return np.asarray(array.to_pylist(), dtype=object)
@@ -70,13 +111,37 @@ def column_to_numpy(array: pa.Array) -> np.ndarray | list:
 
 
 def _row_value(row):
-    """A ragged list row: a numpy array when it is rectangular, else the Python value (None stays None)."""
-    if row is None:
-        return None
+    """A ragged list row: a numpy array when it is rectangular, else the Python value."""
     try:
         return np.asarray(row)
     except ValueError:  # ragged nested lists
         return row
+
+
+def collate(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """A batch of stream rows: numbers and equal-shape arrays stacked into tensors, the rest kept as lists.
+
+    ``default_collate`` stacks too, but fails on strings of a batch and on ragged lists (a scene's
+    route, a metric cache's per-object arrays).
+    """
+    out: dict[str, Any] = {}
+    for key in rows[0]:
+        values = [r[key] for r in rows]
+        first = values[0]
+        if isinstance(first, np.ndarray) and first.dtype.kind in "biuf" and all(
+                isinstance(v, np.ndarray) and v.dtype.kind in "biuf" and v.shape == first.shape for v in values):
+            out[key] = torch.from_numpy(np.stack(values))
+        elif isinstance(first, (bool, int, float, np.bool_, np.integer, np.floating)):
+            out[key] = torch.as_tensor(np.asarray(values))
+        else:
+            out[key] = values
+    return out
+
+
+def _declared_shape(field: pa.Field) -> tuple | None:
+    """The ``shape`` a declared schema puts in a field's metadata ("8,3"; "*" = any), if any."""
+    text = (field.metadata or {}).get(b"shape")
+    return None if text is None else tuple(None if d == b"*" else int(d) for d in text.split(b","))
 
 
 def deal_units(units: Sequence[Unit], consumers: int, rng: np.random.Generator | None) -> list[list[int]]:
@@ -103,7 +168,7 @@ class ParquetStream(IterableDataset):
     def __init__(self, source: ds.Dataset | str | Path | Sequence[str | Path], columns: Sequence[str] | None = None,
                  filter: ds.Expression | None = None, *, seed: int = 0, shuffle: bool = True, shuffle_buffer: int = 1024,
                  batch_rows: int = 1024, rank: int | None = None, world_size: int | None = None,
-                 transform: Callable[[dict[str, Any]], dict[str, Any]] | None = None):
+                 transform: Callable[[dict[str, Any]], dict[str, Any]] | None = None, declared: bool = False):
         super().__init__()
         self.dataset = source if isinstance(source, ds.Dataset) else _open(source)
         self.columns = list(columns) if columns is not None else None
@@ -126,6 +191,8 @@ class ParquetStream(IterableDataset):
             raise ShapeError(f"ParquetStream: need 0 <= rank < world_size, got rank {rank}, world_size {world_size}")
         self.rank, self.world_size = int(rank), int(world_size)
         self.transform = transform
+        self._nullable = {f.name for f in self.dataset.schema if f.nullable} if declared else set()
+        self._shapes = {f.name: _declared_shape(f) for f in self.dataset.schema}
         self.units = self._list_units()
         self.epoch = 0
         self._skip: dict[int, int] = {}  # consumer → rows to skip (set by load_state_dict)
@@ -134,8 +201,9 @@ class ParquetStream(IterableDataset):
 
     @classmethod
     def from_table(cls, dataset, table: str, **kwargs) -> "ParquetStream":
-        """A stream over a declared table of a :class:`clear_data.tables.Dataset` (schemas checked)."""
-        return cls(dataset.scan(table), **kwargs)
+        """A stream over a declared table of a :class:`clear_data.tables.Dataset` (schemas checked): its
+        nullable columns come with ``__valid`` masks, its declared shapes fill null list rows."""
+        return cls(dataset.scan(table), declared=True, **kwargs)
 
     def _list_units(self) -> list[Unit]:
         units = []
@@ -217,7 +285,12 @@ class ParquetStream(IterableDataset):
             batches = unit.fragment.to_batches(schema=self.dataset.schema, columns=self.columns, filter=self.filter,
                                                batch_size=self.batch_rows, use_threads=False)
             for batch in batches:
-                cols = {name: column_to_numpy(batch.column(name)) for name in batch.schema.names}
+                cols = {}
+                for name in batch.schema.names:
+                    column = batch.column(name)
+                    cols[name] = column_to_numpy(column, self._shapes.get(name))
+                    if name in self._nullable:
+                        cols[name + VALID_SUFFIX] = np.asarray(column.is_valid().to_numpy(zero_copy_only=False))
                 for i in range(batch.num_rows):
                     yield cols, i
 

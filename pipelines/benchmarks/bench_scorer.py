@@ -52,7 +52,7 @@ def build(scene_token: str, n: int, work: Path):
     pool = np.concatenate([states] * (n // len(states) + 1))[:n].copy()
     rng = np.random.default_rng(0)
     pool[len(states):, :, :2] += rng.normal(0, 0.2, (n - len(states), 1, 2)) * np.linspace(0, 1, 41)[None, :, None]
-    print(f"scene {scene_token}: {len(index.polygons)} drivable polygons, {len(obs.tokens)} objects; "
+    print(f"scene {scene_token}: {len(index.map.polygons)} drivable polygons, {len(obs.tokens)} objects; "
           f"per scene: drivable index {t_index:.1f} ms, GT observation {t_obs:.1f} ms (CPU)")
     return context, pool
 

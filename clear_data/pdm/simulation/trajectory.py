@@ -126,12 +126,8 @@ def _candidate_knots(poses: np.ndarray, ego: EgoState, candidate_sampling: Sampl
     return knots
 
 
-def candidate_poses(
-    poses: np.ndarray,
-    ego: EgoState,
-    sampling: Sampling = PROPOSAL_SAMPLING,
-    candidate_sampling: Sampling = CANDIDATE_SAMPLING,
-) -> np.ndarray:
+def candidate_poses(poses: np.ndarray, ego: EgoState, sampling: Sampling = PROPOSAL_SAMPLING,
+                    candidate_sampling: Sampling = CANDIDATE_SAMPLING) -> np.ndarray:
     """The x, y, heading columns of ``candidate_states``, all the simulator reads.  (N, P, 3) → (N, S, 3)
 
     Returned as a view of a pose-major (3, S, N) buffer, which ``simulate`` reads without a copy.
@@ -141,12 +137,8 @@ def candidate_poses(
     return _sample_pose_rows(knot_t, _candidate_knots(poses, ego, candidate_sampling), t).transpose(2, 1, 0)
 
 
-def candidate_states(
-    poses: np.ndarray,
-    ego: EgoState,
-    sampling: Sampling = PROPOSAL_SAMPLING,
-    candidate_sampling: Sampling = CANDIDATE_SAMPLING,
-) -> np.ndarray:
+def candidate_states(poses: np.ndarray, ego: EgoState, sampling: Sampling = PROPOSAL_SAMPLING,
+                     candidate_sampling: Sampling = CANDIDATE_SAMPLING) -> np.ndarray:
     """Reference states of candidates given as ego-frame rear-axle poses.  (N, P, 3) → (N, S, 11)
 
     NAVSIM ``transform_trajectory`` + ``get_trajectory_as_array``: poses to global with homogeneous

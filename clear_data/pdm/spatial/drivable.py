@@ -48,23 +48,15 @@ class DrivableIndex:
     """A DrivableMap with its point index; build once per scene with ``index_drivable_map``."""
 
     map: DrivableMap
-    points: PointIndex
-
-    @property
-    def polygons(self) -> np.ndarray:
-        return self.points.polygons
-
-    @property
-    def num_words(self) -> int:
-        return self.points.num_words
+    points: PointIndex  # its ``polygons`` are the map's, ``num_words`` the bitmask width
 
     def type_bits(self, types) -> np.ndarray:
         """(W,) mask of the polygons whose type is in ``types``."""
-        return polygon_bits(np.isin(self.map.types, list(types)), self.num_words)
+        return polygon_bits(np.isin(self.map.types, list(types)), self.points.num_words)
 
     def token_bits(self, tokens) -> np.ndarray:
         """(W,) mask of the polygons whose token is in ``tokens``."""
-        return polygon_bits(np.isin(self.map.tokens.astype(str), np.asarray(list(tokens), dtype=str)), self.num_words)
+        return polygon_bits(np.isin(self.map.tokens.astype(str), np.asarray(list(tokens), dtype=str)), self.points.num_words)
 
 
 def index_drivable_map(dmap: DrivableMap, center_xy, half_extent: float = 128.0, cell: float = 0.25) -> DrivableIndex:
@@ -88,7 +80,7 @@ def bits_to_bool(bits: np.ndarray, num_polygons: int) -> np.ndarray:
 
 def points_in_polygons(index: DrivableIndex, points) -> np.ndarray:
     """(P, ...) bool: polygon p strictly contains the point (shapely ``contains`` semantics)."""
-    return bits_to_bool(contained_bits(index, points), len(index.polygons))
+    return bits_to_bool(contained_bits(index, points), len(index.map.polygons))
 
 
 def any_bit(bits: np.ndarray, mask: np.ndarray) -> np.ndarray:
