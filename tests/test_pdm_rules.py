@@ -244,7 +244,7 @@ def test_point_index_with_more_than_64_polygons_equals_shapely():
     points = np.concatenate([rng.uniform(-20, 120, (30000, 2)), vertices, 0.5 * (vertices[1:] + vertices[:-1])])
     mine = points_in_polygons(index, points)
     official = np.stack([shapely.contains_xy(p, points[:, 0], points[:, 1]) for p in polygons])
-    assert index.num_words == 2
+    assert index.points.num_words == 2
     assert np.array_equal(mine, official)
 
 

@@ -10,7 +10,6 @@ logs, a PCA basis, a 64-entry vocabulary and positive sets; most runs use a smal
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys

@@ -21,13 +21,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+from clear_data.positives.inputs import read_log_experts, read_vocabulary, vocabulary_sizes
 
 from clear_data.pdm.cache.table import caches_from_table
 from clear_data.pdm.scoring.batch import scoring_context
 from clear_data.pdm.scoring.evaluate import score_candidates
 from clear_data.pdm.versions import PDMS
 from clear_data.positives import AdmissionScores, SelectionConfig, admission_gates, farthest_point_sampling
-from clear_data.positives.inputs import read_log_experts, read_vocabulary, vocabulary_sizes
 from clear_data.positives.sampling import scene_rng
 from clear_data.tables import Dataset
 from pipelines import metric_cache, positives
