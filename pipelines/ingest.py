@@ -6,6 +6,10 @@ from it is retracted). A dataset holds one source (``--navsim-logs`` and ``--map
 left the source folder are removed from the dataset, and ingesting another folder into it is
 refused unless ``add`` says so. A log that cannot be read fails alone: its shard holds one
 ``failures`` row (stage ``ingest``), redone when the file changes.
+
+Camera images are not read, only found: the ``cameras`` table records, per frame and camera, the
+image path under ``--sensor-blobs`` (default: ``sensor_blobs/`` beside ``navsim_logs/``, NAVSIM's
+layout) and whether it exists; a log's shard is redone when its image folder changes.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from clear_data.jobs import JobSummary, SceneFailure, ShardResult, failures_tabl
 from clear_data.maps.gpkg import GeoPackage, map_locations, map_tables
 from clear_data.maps.stage import INGEST_MAPS, MAP_SHARD, MAP_TABLES
 from clear_data.navsim import records
+from clear_data.navsim.cameras import cameras_table, image_root, images_digest
 from clear_data.navsim.log import read_log
 from clear_data.navsim.scenes import SceneFilter, cut_scenes
 from clear_data.navsim.stage import INGEST, LOG_TABLES, log_shard_name
@@ -34,6 +39,7 @@ class IngestConfig:
     workers: int = 1
     scene_filter: SceneFilter = field(default_factory=SceneFilter)
     add: bool = False  # allow a second source folder in the same dataset
+    sensor_blobs: Path | None = None  # default: sensor_blobs/ beside navsim_logs/ when it exists
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -48,6 +54,8 @@ class IngestSummary:
     scenes: int  # scenes in the dataset's complete log shards
     failed_logs: dict[str, str]  # log → error, for logs whose shard records a failure (this run or an earlier one)
     removed: list[str]  # shards retracted because their log left the source
+    sensor_blobs: Path | None
+    images: tuple[int, int]  # (camera entries whose image exists, camera entries) over the dataset's logs
 
     @property
     def exit_code(self) -> int:
@@ -59,6 +67,9 @@ class IngestSummary:
         lines.append(self.maps.render(MAP_TABLES))
         if self.removed:
             lines.append(f"  removed {len(self.removed)} shards of logs no longer in the source: {', '.join(self.removed[:5])}")
+        present, entries = self.images
+        where = f"under {self.sensor_blobs}" if self.sensor_blobs else "(no sensor_blobs folder found; --sensor-blobs)"
+        lines.append(f"  cameras: {present} of {entries} camera images present {where}")
         lines.append(f"ingest: {self.scenes} scenes in the dataset; {len(self.failed_logs)} logs failed (table failures, stage ingest)")
         return "\n".join(lines)
 
@@ -71,7 +82,7 @@ def find_logs(navsim_logs: Path) -> list[Path]:
 
 
 def _ingest_log(shard: str, path: Path, split: str, root: Path, source: str, locations: frozenset[str],
-                scene_filter: SceneFilter, inputs: dict, progress) -> ShardResult:
+                scene_filter: SceneFilter, sensor_blobs: Path | None, inputs: dict, progress) -> ShardResult:
     writer = Dataset(root).begin(INGEST.name, shard)
     part = {"split": split}
     try:
@@ -81,13 +92,16 @@ def _ingest_log(shard: str, path: Path, split: str, root: Path, source: str, loc
         windows = cut_scenes(log, scene_filter)
         tables = {"frames": records.frames_table(log), "agents": records.agents_table(log),
                   "traffic_lights": records.traffic_lights_table(log),
-                  "scenes": records.scenes_table(log, windows, scene_filter)}
+                  "scenes": records.scenes_table(log, windows, scene_filter),
+                  "cameras": cameras_table(log.cameras, log.log_name, log.token, sensor_blobs, split)}
     except ClearDataError as exc:  # the log fails alone, recorded
         writer.write("failures", failures_table(shard, [SceneFailure(None, exc)]), {"stage": INGEST.name})
         writer.commit(inputs, {"split": split, "source": source, "failed": str(exc)})
         return ShardResult(shard, "done", rows={"failures": 1}, extra={"failed": str(exc)})
     files = [writer.write(name, table, part) for name, table in tables.items()]
-    writer.commit(inputs, {"map_location": log.map_location, "split": split, "source": source, "scenes": len(windows)})
+    present = sum(tables["cameras"]["image_exists"].to_pylist())
+    writer.commit(inputs, {"map_location": log.map_location, "split": split, "source": source, "scenes": len(windows),
+                           "images": [present, tables["cameras"].num_rows]})
     return ShardResult(shard, "done", rows={f.table: f.rows for f in files}, extra={"map_location": log.map_location})
 
 
@@ -121,11 +135,17 @@ def run(config: IngestConfig) -> IngestSummary:
     settings = digest_json({"scene_filter": {k: sorted(v) if isinstance(v, frozenset) else v
                                              for k, v in asdict(config.scene_filter).items()}, "split": config.split})
     by_name = dict(zip(names, logs))
-    inputs = {n: {f"file:{p.name}": sha256_file(p), "config": settings, "code": __version__} for n, p in by_name.items()}
+    splits = {n: config.split or by_name[n].parent.name for n in names}
+    sensor_blobs = config.sensor_blobs or image_root(config.navsim_logs)
+    sensor_blobs = Path(sensor_blobs).resolve() if Path(sensor_blobs).is_dir() else None
+    if config.sensor_blobs is not None and sensor_blobs is None:
+        raise NoDataError(f"{config.sensor_blobs}: --sensor-blobs is not a directory")
+    inputs = {n: {f"file:{p.name}": sha256_file(p), "config": settings, "code": __version__,
+                  "images": images_digest(sensor_blobs, splits[n], n)} for n, p in by_name.items()}
     removed = [key for m in dataset.markers(INGEST.name) if m.extra.get("source") == source and m.shard not in by_name
                for key in dataset.retract(INGEST.name, m.shard)]
-    jobs = run_shards(INGEST.name, _ingest_log_task, names, by_name, {n: config.split or by_name[n].parent.name for n in names},
-                      dataset.root, source, available, config.scene_filter, inputs, workers=config.workers, unit="log",
+    jobs = run_shards(INGEST.name, _ingest_log_task, names, by_name, splits, dataset.root, source, available,
+                      config.scene_filter, sensor_blobs, inputs, workers=config.workers, unit="log",
                       progress=config.progress, complete=lambda n: dataset.is_current(INGEST.name, n, inputs[n]))
     markers = [m for m in (dataset.marker(INGEST.name, n) for n in names) if m is not None]
     used = sorted({m.extra["map_location"] for m in markers if "map_location" in m.extra})
@@ -138,13 +158,17 @@ def run(config: IngestConfig) -> IngestSummary:
     if not scenes and not failed:
         raise NoDataError(f"{config.navsim_logs}: zero scenes found: no window of {config.scene_filter.num_frames} "
                           "frames with a route in any log")
+    images = [m.extra.get("images", [0, 0]) for m in markers]
     dataset.update_manifest(INGEST.name, {"navsim_logs": source, "maps_root": str(Path(config.maps_root).resolve()),
+                                          "sensor_blobs": None if sensor_blobs is None else str(sensor_blobs),
                                           "logs": len(names), "failed": sorted(failed)})
-    return IngestSummary(jobs, maps, scenes, failed, removed)
+    return IngestSummary(jobs, maps, scenes, failed, removed, sensor_blobs,
+                         (sum(i[0] for i in images), sum(i[1] for i in images)))
 
 
-def _ingest_log_task(shard, by_name, splits, root, source, available, scene_filter, inputs, progress):
-    return _ingest_log(shard, by_name[shard], splits[shard], root, source, available, scene_filter, inputs[shard], progress)
+def _ingest_log_task(shard, by_name, splits, root, source, available, scene_filter, sensor_blobs, inputs, progress):
+    return _ingest_log(shard, by_name[shard], splits[shard], root, source, available, scene_filter, sensor_blobs,
+                       inputs[shard], progress)
 
 
 def _ingest_map_task(location, gpkgs, root, inputs, progress):

@@ -48,8 +48,23 @@ def world(tmp_path_factory) -> Path:
     from pipelines.synth import SynthConfig, run
 
     out = tmp_path_factory.mktemp("world")
-    run(SynthConfig(out=out, logs=3, seed=7))
+    run(SynthConfig(out=out, logs=3, seed=7, images=False))
     return out
+
+
+@pytest.fixture(scope="session")
+def image_world(tmp_path_factory) -> Path:
+    """Two short logs with small front-camera JPEGs where their ``cams`` entries point (NAVSIM layout)."""
+    from pipelines.synth import SynthConfig, run
+
+    out = tmp_path_factory.mktemp("image_world")
+    run(SynthConfig(out=out, logs=2, seed=3, frames=16, image_size=(160, 96)))
+    return out
+
+
+@pytest.fixture(scope="session")
+def image_dataset(image_world, tmp_path_factory):
+    return _ingested(image_world, tmp_path_factory.mktemp("image_dataset"))
 
 
 @pytest.fixture(scope="session")

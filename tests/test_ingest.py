@@ -141,7 +141,7 @@ def _bad_world(world: Path, tmp_path: Path) -> tuple[Path, list[Path]]:
     return logs, good
 
 
-@pytest.mark.parametrize("case", ["truncated", "garbage", "missing_key", "wrong_shape", "unknown_location"])
+@pytest.mark.parametrize("case", ["truncated", "garbage", "missing_key", "wrong_shape", "unknown_location", "camera"])
 def test_bad_input_named_error_others_land(world, tmp_path, case, capsys):
     logs, good = _bad_world(world, tmp_path)
     victim = logs / good[0].name
@@ -160,6 +160,9 @@ def test_bad_input_named_error_others_land(world, tmp_path, case, capsys):
         elif case == "wrong_shape":
             frames[5]["anns"]["gt_boxes"] = np.zeros((len(frames[5]["anns"]["gt_names"]), 6))
             expect = f"frame {token}, field 'anns.gt_boxes': expected shape"
+        elif case == "camera":
+            frames[5]["cams"]["CAM_F0"]["cam_intrinsic"] = np.eye(2)
+            expect = f"frame {token}, field 'cams.CAM_F0.cam_intrinsic': expected a finite array of shape (3, 3)"
         else:
             for f in frames:
                 f["map_location"] = "us-ca-atlantis"
@@ -242,3 +245,31 @@ def test_sql_info_and_polars(world_dataset, capsys):
     assert cli(["info", "--dataset", str(world_dataset.root)]) == 0
     info = capsys.readouterr().out
     assert "scenes  v2" in info and "future_poses" in info and "map_lanes" in info
+
+
+def test_cameras_table_finds_the_images_and_names_the_missing(image_world, tmp_path, capsys):
+    world = tmp_path / "world"
+    shutil.copytree(image_world, world)
+    out = tmp_path / "ds"
+    assert cli(["ingest", "--navsim-logs", str(world / "navsim_logs"), "--maps-root", str(world / "maps"),
+                "--out", str(out)]) == 0
+    cameras = Dataset(out).read("cameras")
+    frames = Dataset(out).read("frames")
+    assert cameras.num_rows == 8 * frames.num_rows  # every camera entry of every frame, rendered or not
+    rows = [r for r in cameras.to_pylist() if r["camera"] in ("CAM_F0", "CAM_L0", "CAM_R0")]
+    assert all(r["image_exists"] and Path(r["image_path"]).is_file() for r in rows)
+    assert not any(r["image_exists"] for r in cameras.to_pylist() if r["camera"] == "CAM_B0")
+    log = load_pickle(_logs(world)[0])
+    first = next(r for r in rows if r["frame_token"] == log[0]["token"] and r["camera"] == "CAM_F0")
+    assert np.array_equal(np.array(first["cam_intrinsic"]), log[0]["cams"]["CAM_F0"]["cam_intrinsic"])
+    assert first["image_path"] == str((world / "sensor_blobs" / "synthetic" / first["data_path"]).resolve())
+    printed = capsys.readouterr().out
+    assert f"{len(rows)} of {cameras.num_rows} camera images present" in printed
+
+    Path(first["image_path"]).unlink()  # an image vanishes: that log's shard is redone, the other kept
+    assert cli(["ingest", "--navsim-logs", str(world / "navsim_logs"), "--maps-root", str(world / "maps"),
+                "--out", str(out)]) == 0
+    assert "1 written, 1 already complete" in capsys.readouterr().out
+    again = {(r["frame_token"], r["camera"]): r["image_exists"] for r in Dataset(out).read("cameras").to_pylist()}
+    assert again[(first["frame_token"], "CAM_F0")] is False
+    assert sum(again.values()) == len(rows) - 1

@@ -141,11 +141,11 @@ def test_a_new_world_in_the_same_folder_replaces_the_old_one(tmp_path):
     from pipelines.synth import run as synth
 
     world, out = tmp_path / "world", tmp_path / "ds"
-    synth(SynthConfig(out=world, logs=1, seed=0, frames=16))
+    synth(SynthConfig(out=world, logs=1, seed=0, frames=16, images=False))
     ingest(IngestConfig(world / "navsim_logs", world / "maps", out, progress=False))
     metric_cache(MetricCacheConfig(out, progress=False))
     first = set(Dataset(out).read("scenes", columns=["log_name"]).column("log_name").to_pylist())
-    synth(SynthConfig(out=world, logs=1, seed=1, frames=16))  # the demo with --seed 1 after --seed 0
+    synth(SynthConfig(out=world, logs=1, seed=1, frames=16, images=False))  # the demo with --seed 1 after --seed 0
     summary = ingest(IngestConfig(world / "navsim_logs", world / "maps", out, progress=False))
     assert summary.maps.count("done") >= 1  # the maps changed too: redone
     second = set(Dataset(out).read("scenes", columns=["log_name"]).column("log_name").to_pylist())

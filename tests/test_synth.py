@@ -14,7 +14,9 @@ import numpy as np
 import pyogrio
 import pytest
 import shapely
+from PIL import Image
 
+from clear_data.errors import ConfigError
 from clear_data.geometry import box_corners, ego_corners, yaw_from_quaternion
 from clear_data.synth.actors import spawn_fleet
 from clear_data.synth.gpkg_writer import LAYERS
@@ -22,12 +24,14 @@ from clear_data.synth.lanenet import build_lanenet
 from clear_data.synth.log_writer import CAMERAS, dumps
 from clear_data.synth.maps import build_map
 from clear_data.synth.params import LOCATIONS, SynthParams
+from clear_data.synth.render import scaled_intrinsic
 from clear_data.synth.timing import ego_arrivals, ego_signal_plan
 from clear_data.synth.traffic import free_flow
 from clear_data.trajectory.maneuvers import MANEUVER_NAMES
 from pipelines.synth import SynthConfig, run
 
 LOGS, FRAMES, SEED = 4, 16, 11  # one log per location
+IMAGE_SIZE = (320, 180)
 
 FRAME_KEYS = {
     "token", "frame_idx", "timestamp", "log_name", "log_token", "scene_name", "scene_token", "map_location",
@@ -56,7 +60,7 @@ ALLOWED_GLOBALS = {("numpy", "array"), ("numpy", "zeros"), ("builtins", "float")
 @pytest.fixture(scope="module")
 def synth_world(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("synth_world")
-    summary = run(SynthConfig(out=out, logs=LOGS, seed=SEED, frames=FRAMES))
+    summary = run(SynthConfig(out=out, logs=LOGS, seed=SEED, frames=FRAMES, image_size=IMAGE_SIZE))
     assert len(summary.logs) == LOGS and summary.scenes > 0
     return out
 
@@ -65,7 +69,7 @@ def synth_world(tmp_path_factory) -> Path:
 def default_world(tmp_path_factory) -> Path:
     """``clear-data synth`` with its defaults (8 logs of 40 frames, seed 0): the embedded demo / test data."""
     out = tmp_path_factory.mktemp("default_world")
-    run(SynthConfig(out=out))
+    run(SynthConfig(out=out, images=False))
     return out
 
 
@@ -86,11 +90,31 @@ def _tree(root: Path) -> dict[str, str]:
 
 
 def test_same_seed_same_bytes_and_prefix_worlds(synth_world, tmp_path):
-    run(SynthConfig(out=tmp_path, logs=LOGS, seed=SEED, frames=FRAMES, workers=2))
+    run(SynthConfig(out=tmp_path, logs=LOGS, seed=SEED, frames=FRAMES, workers=2, image_size=IMAGE_SIZE))
     assert _tree(tmp_path) == _tree(synth_world)
-    run(SynthConfig(out=tmp_path, logs=1, seed=SEED, frames=FRAMES))  # rerun into the same folder
+    run(SynthConfig(out=tmp_path, logs=1, seed=SEED, frames=FRAMES, images=False, image_size=IMAGE_SIZE))  # rerun
+    assert not list((tmp_path / "sensor_blobs").rglob("*.jpg"))  # images of the previous run removed
     assert [p.name for p in _logs(tmp_path)] == [_logs(synth_world)[0].name]  # stale logs removed
     assert _logs(tmp_path)[0].read_bytes() == _logs(synth_world)[0].read_bytes()  # log i depends on (seed, i) only
+
+
+def test_images_where_the_cams_point_at_the_size_the_intrinsic_describes(synth_world):
+    root = synth_world / "sensor_blobs" / "synthetic"
+    for frames in _frames(synth_world):
+        for frame in frames:
+            for name, cam in frame["cams"].items():
+                path = root / cam["data_path"]
+                assert path.is_file() == (name in ("CAM_F0", "CAM_L0", "CAM_R0")), path
+                np.testing.assert_array_equal(cam["cam_intrinsic"], scaled_intrinsic(IMAGE_SIZE))
+            with Image.open(root / frame["cams"]["CAM_F0"]["data_path"]) as image:
+                assert image.size == IMAGE_SIZE and image.format == "JPEG"
+
+
+def test_image_flags_are_checked(tmp_path):
+    with pytest.raises(ConfigError, match="--cameras"):
+        SynthConfig(out=tmp_path, cameras=("CAM_X9",))
+    with pytest.raises(ConfigError, match="--image-size"):
+        SynthConfig(out=tmp_path, image_size=(8, 8))
 
 
 def test_other_seed_other_world():

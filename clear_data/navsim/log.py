@@ -16,6 +16,7 @@ import numpy as np
 
 from clear_data.errors import LogFormatError
 from clear_data.geometry import rotate, wrap, yaw_from_quaternion
+from clear_data.navsim.cameras import CameraEntries, read_cameras
 
 MAP_LOCATIONS = ("sg-one-north", "us-ma-boston", "us-nv-las-vegas-strip", "us-pa-pittsburgh-hazelwood")
 MAP_ALIASES = {"las_vegas": "us-nv-las-vegas-strip"}
@@ -23,7 +24,6 @@ MAP_ALIASES = {"las_vegas": "us-nv-las-vegas-strip"}
 AGENT_CLASSES = ("vehicle", "pedestrian", "bicycle", "ego")
 STATIC_CLASSES = ("traffic_cone", "barrier", "czone_sign", "generic_object")
 CLASSES = AGENT_CLASSES + STATIC_CLASSES
-CAMERAS = ("CAM_F0", "CAM_L0", "CAM_L1", "CAM_L2", "CAM_R0", "CAM_R1", "CAM_R2", "CAM_B0")
 
 
 class _SafeUnpickler(pickle.Unpickler):
@@ -65,6 +65,7 @@ class LogFrames:
     ann_name: np.ndarray  # (A,) str class name
     ann_instance_token: np.ndarray  # (A,) str
     ann_track_token: np.ndarray  # (A,) str
+    cameras: CameraEntries  # the frames' `cams` entries
 
     @property
     def num_frames(self) -> int:
@@ -223,4 +224,5 @@ def read_log(path: Path) -> LogFrames:
         ann_name=np.array(ann["name"], dtype=object),
         ann_instance_token=np.array(ann["inst"], dtype=object),
         ann_track_token=np.array(ann["track"], dtype=object),
+        cameras=read_cameras(frames, path),
     )

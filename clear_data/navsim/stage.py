@@ -6,7 +6,7 @@ from pathlib import Path
 
 from clear_data.jobs.stage import Stage
 
-LOG_TABLES = ("frames", "agents", "traffic_lights", "scenes")
+LOG_TABLES = ("frames", "agents", "traffic_lights", "scenes", "cameras")
 INGEST = Stage("ingest", LOG_TABLES + ("failures",), "clear-data ingest")
 
 

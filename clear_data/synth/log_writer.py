@@ -17,11 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
-CAMERAS = ("CAM_F0", "CAM_L0", "CAM_L1", "CAM_L2", "CAM_R0", "CAM_R1", "CAM_R2", "CAM_B0")
+from clear_data.navsim.cameras import CAMERAS
+
 CAMERA_YAW_DEG = {"CAM_F0": 0, "CAM_L0": 55, "CAM_L1": 110, "CAM_L2": 150, "CAM_R0": -55, "CAM_R1": -110,
                   "CAM_R2": -150, "CAM_B0": 180}
 INTRINSIC = np.array([[1545.0, 0.0, 960.0], [0.0, 1545.0, 560.0], [0.0, 0.0, 1.0]])
-LIDAR2EGO = np.array([1.5, 0.0, 1.8])
+# The lidar frame is the ego (rear-axle) frame: the logs hold ``gt_boxes`` in the ego frame (what the metrics
+# read) and NAVSIM's camera overlay reads the same boxes as lidar-frame boxes, so with this identity both
+# readings agree and boxes project onto their rendered cuboids. The cameras' mounting lives in sensor2lidar.
+LIDAR2EGO = np.zeros(3)
+CAMERA_MOUNT = np.array([1.5, 0.0, 1.6])  # m: the camera ring's centre in the ego frame (above the front axle)
 PICKLE_PROTOCOL = 4
 COMMANDS = {"left": (1, 0, 0, 0), "straight": (0, 1, 0, 0), "right": (0, 0, 1, 0), "unknown": (0, 0, 0, 1)}
 
@@ -57,7 +62,7 @@ def _camera(name: str, log_name: str, token: str) -> dict:
     return {
         "data_path": f"{log_name}/{name}/{token}.jpg",
         "sensor2lidar_rotation": np.round(rotation, 12),
-        "sensor2lidar_translation": np.array([0.4 * np.cos(yaw), 0.4 * np.sin(yaw), -0.2]),
+        "sensor2lidar_translation": CAMERA_MOUNT + np.array([0.4 * np.cos(yaw), 0.4 * np.sin(yaw), 0.0]),
         "cam_intrinsic": INTRINSIC.copy(),
         "distortion": np.zeros(5),
     }

@@ -31,7 +31,7 @@ def main() -> None:
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="bench_ingest_"))
     try:
-        world = synth(SynthConfig(out=root / "world", logs=args.logs, frames=args.frames, seed=1))
+        world = synth(SynthConfig(out=root / "world", logs=args.logs, frames=args.frames, seed=1, images=False))
         print(world)
         start = time.perf_counter()
         summary = run(IngestConfig(root / "world" / "navsim_logs", root / "world" / "maps", root / "ds",

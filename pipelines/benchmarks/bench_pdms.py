@@ -63,7 +63,7 @@ def main() -> None:
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="bench_pdms_"))
     try:
-        synth(SynthConfig(out=root / "world", logs=args.logs, seed=3))
+        synth(SynthConfig(out=root / "world", logs=args.logs, seed=3, images=False))
         ingest(IngestConfig(root / "world" / "navsim_logs", root / "world" / "maps", root / "ds", progress=False))
         dataset = Dataset(root / "ds")
         scenes = [s for p in dataset.files("scenes") for s in log_scene_inputs(dataset, p.parent.name[6:], p.stem)]

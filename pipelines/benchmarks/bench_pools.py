@@ -38,7 +38,7 @@ def prepare(work: Path, logs: int, frames: int, workers: int, metrics: str) -> P
 
     world, root = work / "world", work / "dataset"
     if not (world / "synth_manifest.json").is_file():
-        print(synth.run(synth.SynthConfig(out=world, logs=logs, frames=frames, seed=0)))
+        print(synth.run(synth.SynthConfig(out=world, logs=logs, frames=frames, seed=0, images=False)))
     ingest.run(ingest.IngestConfig(world / "navsim_logs", world / "maps", root, workers=workers, progress=False))
     t = time.perf_counter()
     metric_cache.run(metric_cache.MetricCacheConfig(root, workers=workers, progress=False))

@@ -11,12 +11,10 @@ points go to the camera through ``inv(sensor2lidar_rotation)`` and ``sensor2lida
 then ``u = (K p)_x / (K p)_z``. Pixel coordinates are continuous with pixel i covering [i, i + 1),
 so ``int(u)`` (what NAVSIM's drawing does) is the pixel a point lands in.
 
-Caveat, from the logs' conventions rather than from this code: NAVSIM's box overlay
-(``add_annotations_to_camera_ax``) feeds ``gt_boxes`` in as *lidar*-frame boxes, while the logs
-(and the metrics) hold them in the ego frame. With log_writer's lidar2ego of (1.5, 0, 1.8) m
-that overlay draws a box 1.5 m farther and 1.8 m higher than it is (≈ 150 px high at 20 m in
-a 1080p CAM_F0). A log with lidar2ego = identity and the mounting in sensor2lidar would make
-both readings agree; this module reads lidar2ego from the frame and needs no change for that.
+The logs hold ``gt_boxes`` in the ego frame (what the metrics read) and NAVSIM's box overlay
+(``add_annotations_to_camera_ax``) reads them as lidar-frame boxes; log_writer makes the two agree
+with lidar2ego = identity and the cameras' mounting in sensor2lidar. This module reads lidar2ego
+from the frame either way.
 """
 
 from __future__ import annotations

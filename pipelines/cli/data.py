@@ -1,10 +1,4 @@
-"""clear-data: turn NAVSIM driving logs into scored, queryable training tables for the CLEAR planner.
-
-Each subcommand runs one stage of the pipeline over a dataset directory; `clear-data demo` runs
-them all on a synthetic world. Every stage can be interrupted and rerun: finished shards are
-kept, changed inputs are redone. Exit codes: 0 done, 1 some shards or scenes failed (see the
-`failures` table), 2 refused input (a one-line error says why), 130/143 interrupted.
-"""
+"""The data commands: synth, ingest, sql, info, metric-cache, score, vocabulary, positives, pca, pools, demo."""
 
 from __future__ import annotations
 
@@ -12,59 +6,57 @@ import argparse
 import sys
 from pathlib import Path
 
-from clear_data import __version__
-from clear_data.errors import ClearDataError, JobInterrupted
-
-
-class _Help(argparse.RawDescriptionHelpFormatter):
-    """Show each option's default (when it has one), keep the description's line breaks."""
-
-    def _get_help_string(self, action):
-        text = action.help or ""
-        if action.default not in (None, False, argparse.SUPPRESS) and not action.required and "%(default)" not in text:
-            text += " (default: %(default)s)"
-        return text
-
-
-def _parser(sub, name: str, help: str, description: str | None = None) -> argparse.ArgumentParser:
-    return sub.add_parser(name, help=help, description=description or help, formatter_class=_Help)
-
-
-def _dataset(p, help: str = "dataset directory (written by `clear-data ingest`)") -> None:
-    p.add_argument("--dataset", type=Path, required=True, help=help)
-
-
-def _workers(p) -> None:
-    p.add_argument("--workers", type=int, default=1, help="worker processes (one shard each at a time)")
+from pipelines.cli.common import dataset_arg, metric_arg, parser, workers_arg
 
 
 # -- synth, ingest -------------------------------------------------------------------------------
 def _add_synth(sub):
-    p = _parser(sub, "synth", "write a synthetic NAVSIM-format world: nuPlan map GeoPackages and log pickles")
+    p = parser(sub, "synth", "write a synthetic NAVSIM-format world: nuPlan map GeoPackages and log pickles")
     p.add_argument("--out", type=Path, required=True, help="world directory (maps/, navsim_logs/)")
     p.add_argument("--logs", type=int, default=8, help="logs to write (27 scenes each)")
     p.add_argument("--seed", type=int, default=0, help="same seed, same bytes")
-    _workers(p)
+    workers_arg(p)
+    _images(p)
     p.set_defaults(func=_synth)
+
+
+def _images(p) -> None:
+    p.add_argument("--no-images", dest="images", action="store_false",
+                   help="skip the camera JPEGs (nothing up to `pools` reads them)")
+    p.add_argument("--image-size", type=_size, default="1920x1080", metavar="WxH",
+                   help="camera image size; the logs' cam_intrinsic is scaled to match")
+    p.add_argument("--cameras", type=lambda s: tuple(s.split(",")), default="CAM_F0,CAM_L0,CAM_R0",
+                   metavar="CAM,...", help="cameras to render")
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 640x360, got {text!r}") from None
+    return width, height
 
 
 def _synth(args) -> int:
     from pipelines.synth import SynthConfig, run
 
-    print(run(SynthConfig(out=args.out, logs=args.logs, seed=args.seed, workers=args.workers)))
+    print(run(SynthConfig(out=args.out, logs=args.logs, seed=args.seed, workers=args.workers, images=args.images,
+                          image_size=args.image_size, cameras=args.cameras)))
     return 0
 
 
 def _add_ingest(sub):
-    p = _parser(sub, "ingest", "NAVSIM logs + nuPlan maps → frames, agents, traffic_lights, scenes, map_* tables")
+    p = parser(sub, "ingest", "NAVSIM logs + nuPlan maps → frames, agents, traffic_lights, scenes, map_* tables")
     p.add_argument("--navsim-logs", type=Path, required=True, help="folder searched recursively for *.pkl")
     p.add_argument("--maps-root", type=Path, required=True, help="folder holding nuplan-maps-v1.0.json")
     p.add_argument("--out", type=Path, required=True, help="dataset directory")
     p.add_argument("--split", default=None, help="split name (default: each log's folder name)")
-    _workers(p)
+    workers_arg(p)
     p.add_argument("--frame-interval", type=int, default=1, help="scene window stride in frames (NAVSIM navtrain/navtest: 1)")
     p.add_argument("--tokens", type=Path, default=None, help="file with one scene token per line to keep")
     p.add_argument("--add", action="store_true", help="allow logs from a second source folder in the same dataset")
+    p.add_argument("--sensor-blobs", type=Path, default=None,
+                   help="camera images root, <dir>/<split>/<data_path> (default: sensor_blobs/ beside navsim_logs/)")
     p.set_defaults(func=_ingest)
 
 
@@ -80,16 +72,17 @@ def _ingest(args) -> int:
         except OSError as exc:
             raise NoDataError(f"--tokens {args.tokens}: {exc.strerror}") from None
     summary = run(IngestConfig(args.navsim_logs, args.maps_root, args.out, args.split, args.workers,
-                               SceneFilter(frame_interval=args.frame_interval, tokens=tokens), add=args.add))
+                               SceneFilter(frame_interval=args.frame_interval, tokens=tokens), add=args.add,
+                               sensor_blobs=args.sensor_blobs))
     print(summary.render())
     return summary.exit_code
 
 
 # -- reading a dataset ---------------------------------------------------------------------------
 def _add_sql(sub):
-    p = _parser(sub, "sql", "run SQL over a dataset (one duckdb view per table, plus scene_frames, scene_agents, "
+    p = parser(sub, "sql", "run SQL over a dataset (one duckdb view per table, plus scene_frames, scene_agents, "
                             "drivable_areas)")
-    _dataset(p)
+    dataset_arg(p)
     p.add_argument("query", help="a duckdb SELECT, e.g. \"SELECT count(*) FROM scenes\"")
     p.add_argument("--format", choices=("table", "csv", "json"), default="table", help="output format")
     p.add_argument("--max-rows", type=int, default=50, help="rows printed in table format")
@@ -119,8 +112,8 @@ def _sql(args) -> int:
 
 
 def _add_info(sub):
-    p = _parser(sub, "info", "tables, declared schemas, row counts and unfinished stages of a dataset")
-    _dataset(p)
+    p = parser(sub, "info", "tables, declared schemas, row counts and unfinished stages of a dataset")
+    dataset_arg(p)
     p.add_argument("--brief", action="store_true", help="tables and row counts only, no column listing")
     p.set_defaults(func=_info)
 
@@ -134,19 +127,13 @@ def _info(args) -> int:
 
 
 # -- scoring ---------------------------------------------------------------------------------------
-def _metric(p, default: str, choices: tuple[str, ...] = ("pdms", "epdms")) -> None:
-    p.add_argument("--metric", default=default, metavar="|".join(choices),
-                   help="pdms: NAVSIM v1.1 PDMS; epdms: NAVSIM v2 one-stage EPDMS (aliases navsim_v1, navsim_v2)"
-                        + ("; both: the two" if "both" in choices else ""))
-
-
 def _add_metric_cache(sub):
-    p = _parser(sub, "metric-cache", "PDM-Closed reference, drivable map and ground-truth observation per scene")
-    _dataset(p)
+    p = parser(sub, "metric-cache", "PDM-Closed reference, drivable map and ground-truth observation per scene")
+    dataset_arg(p)
     p.add_argument("--version", "--metric", dest="version", default="pdms", metavar="pdms|epdms",
                    help="pdms → table metric_cache_v1 (alias navsim_v1), epdms → metric_cache_v2 (alias navsim_v2); "
                         "the two coexist")
-    _workers(p)
+    workers_arg(p)
     p.set_defaults(func=_metric_cache)
 
 
@@ -160,7 +147,7 @@ def _metric_cache(args) -> int:
 
 
 def _add_score(sub):
-    p = _parser(sub, "score", "PDM-score candidate trajectories: parquet in (scene_token, candidate_id, poses), parquet out",
+    p = parser(sub, "score", "PDM-score candidate trajectories: parquet in (scene_token, candidate_id, poses), parquet out",
                 description="PDM-score candidate trajectories: parquet in (scene_token, candidate_id, poses 8 x [x, y, "
                             "heading]), parquet out.\nWith --navsim-logs and --maps-root the logs are ingested into "
                             "<out dir>/.clear_data_cache/<key>/ (reused by the next call with the same folders);\n"
@@ -170,8 +157,8 @@ def _add_score(sub):
     p.add_argument("--dataset", type=Path, help="an ingested dataset (and its metric cache) instead of the two folders")
     p.add_argument("--candidates", type=Path, required=True, help="parquet: scene_token, candidate_id, poses")
     p.add_argument("--out", type=Path, required=True, help="output parquet (schemas/scores_<metric>.toml)")
-    _workers(p)
-    _metric(p, "pdms")
+    workers_arg(p)
+    metric_arg(p, "pdms")
     p.add_argument("--human-filter", choices=("on", "off"), default="on", help="epdms: the human penalty filter")
     p.add_argument("--ec-pairs", choices=("same-id",), default=None,
                    help="epdms: extended comfort of candidate k against candidate k of the preceding scene of the log")
@@ -189,8 +176,8 @@ def _score(args) -> int:
 
 # -- trajectory space, pools -------------------------------------------------------------------
 def _add_vocabulary(sub):
-    p = _parser(sub, "vocabulary", "k-means vocabulary of expert futures → table vocabulary")
-    _dataset(p)
+    p = parser(sub, "vocabulary", "k-means vocabulary of expert futures → table vocabulary")
+    dataset_arg(p)
     p.add_argument("--size", type=int, default=4096, help="number of entries K (the field uses 4096 or 8192)")
     p.add_argument("--split", action="append", default=None, help="scenes split to cluster (repeatable; default all)")
     p.add_argument("--seed", type=int, default=0, help="k-means++ seed")
@@ -207,15 +194,15 @@ def _vocabulary(args) -> int:
 
 
 def _add_positives(sub):
-    p = _parser(sub, "positives", "feasible vocabulary entries per scene, spread by farthest-point sampling → tables "
+    p = parser(sub, "positives", "feasible vocabulary entries per scene, spread by farthest-point sampling → tables "
                                   "positives, positive_sets")
-    _dataset(p)
+    dataset_arg(p)
     p.add_argument("--vocabulary-size", type=int, default=None, help="K of the vocabulary to score (default: the largest)")
     p.add_argument("--max-positives", type=int, default=32, help="P, positives kept per scene")
     p.add_argument("--seed", type=int, default=0, help="seeds each scene's FPS start (with its token)")
     p.add_argument("--metric", default=None, metavar="pdms|epdms",
                    help="metric of the gates (default: whichever metric cache exists, pdms when both)")
-    _workers(p)
+    workers_arg(p)
     p.add_argument("--min-nc", type=float, default=1.0, help="gate: no at-fault collision at least")
     p.add_argument("--min-dac", type=float, default=1.0, help="gate: drivable area compliance at least")
     p.add_argument("--min-ddc", type=float, default=1.0, help="gate: driving direction compliance at least")
@@ -235,8 +222,8 @@ def _positives(args) -> int:
 
 
 def _add_pca(sub):
-    p = _parser(sub, "pca", "PCA basis of expert futures → table pca_basis")
-    _dataset(p)
+    p = parser(sub, "pca", "PCA basis of expert futures → table pca_basis")
+    dataset_arg(p)
     p.add_argument("--split", action="append", default=None, help="scenes split to fit on (repeatable; default all)")
     p.add_argument("--variance-target", type=float, default=0.995, help="smallest explained-variance share kept")
     p.add_argument("--components", type=int, default=None, help="fixed component count (overrides the target)")
@@ -255,12 +242,12 @@ def _pca(args) -> int:
 
 
 def _add_pools(sub):
-    p = _parser(sub, "pools", "candidate pools per scene and scheme, PDM-scored, with k_opt labels → tables candidates, "
+    p = parser(sub, "pools", "candidate pools per scene and scheme, PDM-scored, with k_opt labels → tables candidates, "
                               "schemes, labels")
-    _dataset(p)
+    dataset_arg(p)
     p.add_argument("--generator", default=None, help="drift-pca (default, pipelines/configs/pools.toml)")
     p.add_argument("--scenes", default=None, help="SQL WHERE clause over the scenes table, e.g. \"log_name LIKE '2021.05%%'\"")
-    _workers(p)
+    workers_arg(p)
     p.add_argument("--backend", choices=("loky", "ray"), default="loky", help="ray: connect to RAY_ADDRESS or start a local Ray")
     p.add_argument("--metric", "--metrics", dest="metric", default=None, metavar="pdms|epdms|both",
                    help="metric(s) to score with (default pdms, from the config file)")
@@ -281,7 +268,7 @@ def _pools(args) -> int:
 
 # -- demo ------------------------------------------------------------------------------------------
 def _add_demo(sub):
-    p = _parser(sub, "demo", "synthesize a small NAVSIM-format world and run every stage on it")
+    p = parser(sub, "demo", "synthesize a small NAVSIM-format world and run every stage on it")
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="where the world, dataset and figures go")
     p.add_argument("--logs", type=int, default=4, help="logs of the synthetic world")
     p.add_argument("--seed", type=int, default=0, help="world seed")
@@ -295,35 +282,5 @@ def _demo(args) -> int:
     return run(DemoConfig(out=args.out, logs=args.logs, seed=args.seed, workers=args.workers))
 
 
-SUBCOMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info, _add_metric_cache, _add_score, _add_vocabulary,
-               _add_positives, _add_pca, _add_pools)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="clear-data", description=__doc__, formatter_class=_Help)
-    parser.add_argument("--version", action="version", version=f"clear-data {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="command")
-    for add in SUBCOMMANDS:
-        add(sub)
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except ClearDataError as exc:
-        print(f"clear-data {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except JobInterrupted as exc:
-        if exc.summary is not None:
-            print(exc.summary.render(), file=sys.stderr)
-        print(f"clear-data {args.command}: {exc}; finished shards are kept, rerun to complete", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print(f"clear-data {args.command}: interrupted; rerun to complete", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+COMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info, _add_metric_cache, _add_score, _add_vocabulary,
+            _add_positives, _add_pca, _add_pools)
