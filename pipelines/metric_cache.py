@@ -17,7 +17,7 @@ from clear_data.errors import ClearDataError, ConfigError, NoDataError
 from clear_data.jobs import JobSummary, SceneFailure, ShardResult, failures_table, plan_inputs, run_shards
 from clear_data.maps.api import MapCache
 from clear_data.maps.stage import INGEST_MAPS
-from clear_data.navsim.stage import INGEST
+from clear_data.navsim.stage import INGEST, log_shards
 from clear_data.pdm.cache.inputs import log_scene_inputs
 from clear_data.pdm.cache.table import caches_to_table
 from clear_data.pdm.versions import MetricVersion, metric_version
@@ -36,12 +36,6 @@ class MetricCacheConfig:
         metric_version(self.version)  # a named error for an unknown version
         if self.workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
-
-
-def log_shards(dataset: Dataset) -> dict[str, tuple[str, str]]:
-    """log → (split, map location) of every ingested log that holds scenes."""
-    return {m.shard: (m.extra["split"], m.extra["map_location"]) for m in dataset.markers(INGEST.name)
-            if "map_location" in m.extra and dataset.marker(INGEST.name, m.shard) is not None}
 
 
 def cache_inputs(dataset: Dataset, version: MetricVersion, log: str, location: str) -> dict[str, str]:

@@ -13,13 +13,12 @@ from pathlib import Path
 
 from clear_data import __version__
 from clear_data.errors import ConfigError, NoDataError
-from clear_data.navsim.stage import INGEST
+from clear_data.navsim.stage import INGEST, log_shards
 from clear_data.tables import Dataset, digest_json
 from clear_data.tables.splits import heldout_mask
 from clear_data.trajectory.experts import read_expert_futures
 from clear_data.trajectory.pca import DEFAULT_HEADING_SCALE_M, ReconstructionErrors, fit_pca, reconstruction_errors
 from clear_data.trajectory.tables import PCA, PCA_SHARD, basis_table
-from pipelines.metric_cache import log_shards
 
 
 @dataclass(frozen=True)

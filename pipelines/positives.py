@@ -19,7 +19,7 @@ import pyarrow.compute as pc
 from clear_data import __version__
 from clear_data.errors import ClearDataError, ConfigError, NoDataError, SceneError
 from clear_data.jobs import JobSummary, SceneFailure, ShardResult, failures_table, plan_inputs, run_shards
-from clear_data.navsim.stage import INGEST
+from clear_data.navsim.stage import INGEST, log_shards
 from clear_data.pdm.cache.table import caches_from_table
 from clear_data.pdm.scoring.batch import scoring_context
 from clear_data.pdm.versions import METRICS, MetricVersion, metric_version
@@ -29,7 +29,6 @@ from clear_data.positives.table import SETS_TABLE, STAGE, TABLE, positive_sets_t
 from clear_data.tables import Dataset, digest_json
 from clear_data.trajectory.experts import read_log_experts
 from clear_data.trajectory.tables import VOCABULARY, choose_vocabulary_size, read_vocabulary, vocabulary_shard
-from pipelines.metric_cache import log_shards
 
 
 @dataclass(frozen=True)

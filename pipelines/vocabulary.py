@@ -14,13 +14,12 @@ from pathlib import Path
 
 from clear_data import __version__
 from clear_data.errors import ConfigError, NoDataError
-from clear_data.navsim.stage import INGEST
+from clear_data.navsim.stage import INGEST, log_shards
 from clear_data.tables import Dataset, digest_json
 from clear_data.trajectory.experts import read_expert_futures
 from clear_data.trajectory.maneuvers import ManeuverConfig
 from clear_data.trajectory.tables import VOCABULARY, vocabulary_shard, vocabulary_table
 from clear_data.trajectory.vocabulary import KMeansConfig, build_vocabulary
-from pipelines.metric_cache import log_shards
 
 
 @dataclass(frozen=True)

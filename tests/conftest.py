@@ -74,8 +74,9 @@ def world_dataset(world, tmp_path_factory):
 
 def commit_metric_cache(dataset, version, log: str, caches) -> None:
     """A (partial) metric cache of one log, committed as the metric-cache job commits its shards."""
+    from clear_data.navsim.stage import log_shards
     from clear_data.pdm.cache.table import caches_to_table
-    from pipelines.metric_cache import cache_inputs, log_shards
+    from pipelines.metric_cache import cache_inputs
 
     split, location = log_shards(dataset)[log]
     writer = dataset.begin(version.cache_table, log)

@@ -37,6 +37,7 @@ def _copy(dataset: Dataset, parent: Path, name: str) -> Dataset:
 def base(world_dataset, tmp_path_factory):
     """(dataset, cached tokens, one uncached token of a cached log)."""
     from clear_data.maps.api import load_map_api
+    from clear_data.navsim.stage import log_shards
     from clear_data.pdm.cache.inputs import log_scene_inputs
     from clear_data.pdm.cache.table import caches_to_table
     from clear_data.pdm.versions import EPDMS, PDMS
@@ -45,7 +46,7 @@ def base(world_dataset, tmp_path_factory):
     from clear_data.trajectory.tables import VOCABULARY, vocabulary_table
     from clear_data.trajectory.vocabulary import KMeansConfig, build_vocabulary
     from pipelines import pca, positives
-    from pipelines.metric_cache import cache_inputs, log_shards
+    from pipelines.metric_cache import cache_inputs
 
     dataset = _copy(world_dataset, tmp_path_factory.mktemp("pools"), "ds")
     shards = log_shards(dataset)

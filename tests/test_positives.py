@@ -43,11 +43,11 @@ def base(world_dataset, tmp_path_factory):
     """(dataset, {log: split}, cached tokens): metric cache for the first scenes of the fastest log and of
     the slowest (stationary) log; the third log has none. Two vocabularies: K = 64 and K = 8 reversing."""
     from clear_data.maps.api import load_map_api
+    from clear_data.navsim.stage import log_shards
     from clear_data.pdm.cache.inputs import log_scene_inputs
     from clear_data.pdm.versions import PDMS
     from clear_data.trajectory.kinematic import sample_trajectories
     from clear_data.trajectory.vocabulary import KMeansConfig, Vocabulary, build_vocabulary
-    from pipelines.metric_cache import log_shards
 
     dataset = _copy(world_dataset, tmp_path_factory.mktemp("positives"), "ds")
     splits = {log: split for log, (split, _) in log_shards(dataset).items()}
@@ -282,7 +282,7 @@ def test_rerun_same_bytes_and_resume(computed, tmp_path):
 
 
 def test_log_without_finished_metric_cache_fails_the_shard(computed):
-    from pipelines.metric_cache import log_shards
+    from clear_data.navsim.stage import log_shards
     from pipelines.positives import PositivesConfig, run
 
     dataset, logs, *_ = computed

@@ -26,6 +26,7 @@ _PRIMITIVES = {
     "int8": pa.int8(),
     "int32": pa.int32(),
     "int64": pa.int64(),
+    "float16": pa.float16(),
     "float32": pa.float32(),
     "float64": pa.float64(),
     "binary": pa.binary(),

@@ -1,0 +1,45 @@
+"""The model commands: features (and, as they land, train, plan, evaluate, report)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pipelines.cli.common import dataset_arg, parser, workers_arg
+
+
+def _grid(text: str) -> tuple[int, int, int]:
+    try:
+        t, h, w = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected T,H,W (e.g. 2,4,4), got {text!r}") from None
+    return t, h, w
+
+
+def _add_features(sub):
+    p = parser(sub, "features", "scene features per scene (bev raster or frozen V-JEPA 2) → table features")
+    dataset_arg(p)
+    p.add_argument("--encoder", choices=("bev", "vjepa2"), default="bev",
+                   help="bev: raster of the tables (the synthetic world's default); vjepa2: frozen video backbone")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="vjepa2: local V-JEPA 2 / Drive-JEPA directory (config.json + model.safetensors)")
+    p.add_argument("--frames", type=int, default=4, help="vjepa2: history frames per clip, the current one last")
+    p.add_argument("--stitched", action="store_true", help="vjepa2: the L0-F0-R0 panorama instead of CAM_F0")
+    p.add_argument("--pool", type=_grid, default=None, metavar="T,H,W",
+                   help="vjepa2: average-pool the token grid to T×H×W tokens (default: keep all)")
+    p.add_argument("--batch-size", type=int, default=8, help="vjepa2: clips per forward pass")
+    p.add_argument("--device", default="cpu", help="vjepa2: torch device (cpu, cuda)")
+    workers_arg(p)
+    p.set_defaults(func=_features)
+
+
+def _features(args) -> int:
+    from pipelines.features import FeaturesConfig, run
+
+    summary = run(FeaturesConfig(args.dataset, args.encoder, args.checkpoint, args.frames, args.stitched, args.pool,
+                                 args.batch_size, args.device, args.workers))
+    print(summary.render())
+    return summary.exit_code
+
+
+COMMANDS = (_add_features,)
