@@ -66,7 +66,6 @@ class FeaturesSummary:
     encoder: str
     scenes: int  # scenes encoded in this run
     failed_scenes: int
-    seconds: float  # compute time of the shards done in this run
     shape: tuple[int, int] | None  # (T, D)
 
     @property
@@ -75,7 +74,7 @@ class FeaturesSummary:
 
     def render(self) -> str:
         lines = [self.jobs.render([TABLE, "failures"])]
-        rate = f", {self.scenes / self.seconds:.1f} scenes/s" if self.scenes and self.seconds > 0 else ""
+        rate = f", {self.scenes / self.jobs.seconds:.1f} scenes/s" if self.scenes and self.jobs.seconds > 0 else ""
         shape = f" of {self.shape[0]} × {self.shape[1]} tokens" if self.shape else ""
         lines.append(f"features ({self.encoder}): {self.scenes} scenes encoded{shape}{rate}")
         if self.failed_scenes:
@@ -163,5 +162,4 @@ def run(config: FeaturesConfig) -> FeaturesSummary:
     done = jobs.done
     shape = next((tuple(r.extra["shape"]) for r in done if r.extra.get("shape")), None)
     return FeaturesSummary(jobs, config.encoder, sum(r.extra.get("scenes", 0) for r in done),
-                           sum(r.extra.get("failed", 0) for r in done),
-                           sum(r.extra.get("compute_seconds", 0.0) for r in done), shape)
+                           sum(r.extra.get("failed", 0) for r in done), shape)

@@ -142,7 +142,7 @@ def test_feeds_a_training_step(tmp_path):
     """Fit a small MLP from ego status to the (whitened) PCA coefficients of the expert future."""
     from clear_data.trajectory.kinematic import sample_trajectories
     from clear_data.trajectory.pca import fit_pca
-    from clear_models.pca_codec import PcaCodec
+    from clear_models.nn.pca_codec import PcaCodec
 
     sample = sample_trajectories(2000, seed=9)
     for f in range(2):

@@ -11,7 +11,7 @@ import torch
 from clear_data.errors import ShapeError
 from clear_data.trajectory.kinematic import sample_trajectories
 from clear_data.trajectory.pca import decode, encode, fit_pca, pose_features, reconstruction_errors, unwrap_headings, wrap_angle
-from clear_models.pca_codec import PcaCodec
+from clear_models.nn.pca_codec import PcaCodec
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,5 @@
-"""DuckDB over a dataset: one view per declared table with complete shards, plus a few joins.
+"""DuckDB over a dataset: one view per declared table with complete shards, plus a few joins and
+``train_log`` (every training run's log).
 
 Views are generated from ``schemas/`` over the files that valid markers list (never a staged or
 stale shard); partition columns get their declared types, so ``split`` or ``location`` behave
@@ -8,11 +9,13 @@ like ordinary columns in SQL.
 from __future__ import annotations
 
 import duckdb
+import pyarrow.parquet as pq
 
 from clear_data.errors import ConfigError, NoDataError, QueryError
 from clear_data.tables.dataset import Dataset
 from clear_data.tables.schema import load_schema
 
+TRAIN_LOGS = "models/*/*/train_log.parquet"  # one per training run (clear_models.train.log)
 _DUCK_TYPES = {"string": "VARCHAR", "int64": "BIGINT", "int32": "INTEGER", "bool": "BOOLEAN", "float64": "DOUBLE"}
 
 # Derived views: (name, needed tables, SQL).
@@ -61,6 +64,13 @@ def connect(dataset: Dataset, database: str = ":memory:") -> duckdb.DuckDBPyConn
     for name, needs, sql in DERIVED_VIEWS:
         if set(needs) <= present:
             con.execute(f'CREATE VIEW "{name}" AS {sql}')
+    logs = sorted(dataset.root.glob(TRAIN_LOGS))
+    if logs:
+        schema = load_schema("train_log")
+        for path in logs:
+            schema.check_read(pq.read_schema(path), str(path), partitioned=False)
+        files = "[" + ", ".join(_literal(str(p)) for p in logs) + "]"
+        con.execute(f'CREATE VIEW "train_log" AS SELECT {", ".join(schema.names)} FROM read_parquet({files})')
     return con
 
 

@@ -1,6 +1,6 @@
 """Trajectory space of CLEAR's generator: maneuver labels, vocabulary (k-means), frozen PCA basis.
 
-The torch twin of the PCA codec lives in :mod:`clear_models.pca_codec` (imports torch).
+The torch twin of the PCA codec lives in :mod:`clear_models.nn.pca_codec` (imports torch).
 """
 
 from clear_data.trajectory.kinematic import KinematicSample, sample_trajectories

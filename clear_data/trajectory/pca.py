@@ -10,7 +10,7 @@ variance target cannot ignore them (1 rad of heading weighs like ``s`` metres).
 Components are the principal axes of the centred features (SVD, float64) with a fixed sign (the
 largest-magnitude entry of each component is positive), so the same data give the same bits.
 The count is the smallest reaching ``variance_target`` of the total variance, or a fixed count.
-The torch twin is :mod:`clear_models.pca_codec`.
+The torch twin is :mod:`clear_models.nn.pca_codec`.
 """
 
 from __future__ import annotations

@@ -42,4 +42,38 @@ def _features(args) -> int:
     return summary.exit_code
 
 
-COMMANDS = (_add_features,)
+def _add_train(sub):
+    from pipelines.train import MODELS
+
+    p = parser(sub, "train", "train one of CLEAR's networks → DATASET/models/<model>/<run>/",
+               description="Train one of CLEAR's networks with the shared loop. Settings: pipelines/configs/"
+                           "train_<model>.toml, then --config, then flags. Rerun to resume an interrupted run; "
+                           "torchrun --nproc_per_node N -m pipelines.cli train … runs DDP.")
+    p.add_argument("model", choices=sorted(MODELS), help="the network")
+    dataset_arg(p)
+    p.add_argument("--name", dest="run", default="default", help="run name, a folder under models/<model>/ (not --run: torchrun would take it)")
+    p.add_argument("--preset", default=None, help="model size preset (see the model's config.py)")
+    p.add_argument("--config", type=Path, default=None, help="a TOML layered over pipelines/configs/train_<model>.toml")
+    p.add_argument("--epochs", type=int, default=None, help="epochs (default: from the config)")
+    p.add_argument("--batch-size", type=int, default=None, help="batch size per process (default: from the config)")
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate (default: from the config)")
+    p.add_argument("--seed", type=int, default=None, help="seed of weights, batches and noise (default: from the config)")
+    p.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (rerun resumes)")
+    p.add_argument("--restart", action="store_true", help="discard the run's checkpoints and start it over")
+    p.set_defaults(func=_train)
+
+
+def _train(args) -> int:
+    from pipelines.train import TrainJob, load_settings, run
+
+    overrides = {"model": {"preset": args.preset},
+                 "train": {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
+                           "max_steps": args.max_steps}}
+    settings = load_settings(args.model, args.config, overrides)
+    summary = run(TrainJob(args.dataset, args.model, args.run, settings, args.restart))
+    if summary.main:
+        print(summary.render())
+    return 0
+
+
+COMMANDS = (_add_features, _add_train)

@@ -1,0 +1,44 @@
+"""Thresholds that ground the QA answers: what counts as "in the path", "near", "ahead".
+
+One frozen record so the job can digest it into every shard's marker: changing a threshold
+changes the answers, so it redoes the shards. Distances are metres; the ego path is the expert
+future (rear axle, current ego frame) prefixed by the origin and extended straight along its
+last heading (``path_length_m`` in all), so "in the path" means where the ego is about to drive.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from clear_data.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class QaConfig:
+    lead_half_width_m: float = 2.0  # a vehicle centre this close to the path is in the ego's lane
+    lead_horizon_m: float = 60.0  # largest bumper-to-bumper gap reported as a lead vehicle
+    vru_half_width_m: float = 5.0  # pedestrians / bicycles this close to the path are "near" it (sidewalks too)
+    vru_horizon_m: float = 40.0  # … and at most this far ahead of the front bumper
+    conflict_half_width_m: float = 3.0  # … and "in the path" (a candidate most influential object) this close
+    junction_horizon_m: float = 80.0  # a route junction (and its signal) closer than this is "ahead"
+    influential_horizon_m: float = 40.0  # the most influential object is the nearest hazard within it
+    path_length_m: float = 120.0  # the ego path, extended straight past the expert future's end
+    objects_radius_m: float = 50.0  # prompt: objects whose centre lies within this radius
+    max_objects: int = 10  # prompt: nearest objects listed
+    lights_ahead_m: float = 80.0  # prompt: stop lines from lights_behind_m … lights_ahead_m in x
+    lights_behind_m: float = 30.0
+    lights_lateral_m: float = 20.0  # … and |y| below this
+    lights_facing_rad: float = math.radians(60.0)  # … whose connector starts within this of the ego heading
+    max_lights: int = 8
+    turn_rad: float = 0.5  # a connector turning more than this is a left / right movement
+    u_turn_rad: float = 2.5  # … more than this a U-turn
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value <= 0:
+                raise ConfigError(f"qa: {f.name} must be a positive finite number, got {value!r}")
+        for name in ("max_objects", "max_lights"):
+            if not isinstance(getattr(self, name), int):
+                raise ConfigError(f"qa: {name} must be an integer, got {getattr(self, name)!r}")
