@@ -9,6 +9,7 @@ that are not current (``clear_data.pools.shard``), summarise, draw. Everything e
 
 from __future__ import annotations
 
+import importlib
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -25,12 +26,19 @@ from clear_data.pools.labels import KOptRule
 from clear_data.pools.metrics import pool_versions
 from clear_data.pools.report import draw_figures, render_k_opt
 from clear_data.pools.schemes import SchemeGrid
-from clear_data.pools.shard import POOLS, TABLES, PoolPlan, pool_log
+from clear_data.pools.shard import TABLES, PoolPlan, pool_log, pools_stage
 from clear_data.pools.tables import rule_label
 from clear_data.tables import Dataset, digest_json, load_schema
 from clear_data.tables.sql import select_scenes
 
-GENERATORS: dict[str, GeneratorSpec] = {drift_pca.SPEC.name: drift_pca.SPEC}  # the job's registry, explicit
+# the job's registry, explicit: name → spec, or "module:attribute" of one imported when asked for (torch stays out of
+# the data-only generators' runs)
+GENERATORS: dict[str, GeneratorSpec | str] = {
+    drift_pca.SPEC.name: drift_pca.SPEC,
+    "constant-velocity": "clear_data.pools.baselines:CONSTANT_VELOCITY",
+    "vocabulary": "clear_data.pools.baselines:COMMAND_VOCABULARY",
+    "clear-decoder": "clear_models.decoder.generator:SPEC",
+}
 
 # README / demo queries over the pool tables (duckdb views of `clear-data sql`)
 EXAMPLE_SQL = {
@@ -107,7 +115,11 @@ class PoolsConfig:
                 raise ConfigError(f"{path}: cannot read the pools configuration ({exc})") from None
             raw = _merge(raw, user)
         generator = overrides.pop("generator", None) or raw["generator"]
-        values = dict(generator=generator, generator_params=dict(raw.get("generators", {}).get(generator, {})),
+        params = dict(raw.get("generators", {}).get(generator, {}))
+        checkpoint = overrides.pop("checkpoint", None)
+        if checkpoint is not None:  # --checkpoint DIR: the learned generator's run
+            params["checkpoint"] = str(Path(checkpoint).resolve())
+        values = dict(generator=generator, generator_params=params,
                       grid=SchemeGrid(**raw.get("grid", {})), metric=raw["metric"], label_metric=raw["label_metric"],
                       rule=KOptRule(**raw.get("k_opt", {})), seed=int(raw["seed"]), human_filter=bool(raw["human_filter"]),
                       scenes_per_file=int(raw["scenes_per_file"]))
@@ -147,7 +159,7 @@ class PoolsSummary:
             lines.append(f"pools: {self.scenes} scenes, {self.candidates} candidates in {self.jobs.seconds:.1f} s "
                          f"({self.scenes / max(self.jobs.seconds, 1e-9):.2f} scenes/s){rss}")
         if self.failed_scenes:
-            lines.append(f"  {self.failed_scenes} scenes failed (table failures, stage {POOLS.name})")
+            lines.append(f"  {self.failed_scenes} scenes failed (table failures, stage {self.jobs.stage})")
         if self.k_opt:
             lines.append("  " + self.k_opt)
         if self.figures:
@@ -155,10 +167,13 @@ class PoolsSummary:
         return "\n".join(lines)
 
 
-def make_plan(config: PoolsConfig, dataset: Dataset, generators: Mapping[str, GeneratorSpec]) -> PoolPlan:
+def make_plan(config: PoolsConfig, dataset: Dataset, generators: Mapping[str, GeneratorSpec | str]) -> PoolPlan:
     if config.generator not in generators:
         raise ConfigError(f"unknown generator {config.generator!r}; registered: {sorted(generators)}")
     spec = generators[config.generator]
+    if isinstance(spec, str):
+        module, attribute = spec.split(":")
+        spec = getattr(importlib.import_module(module), attribute)
     return PoolPlan(spec, spec.build(dataset, config.generator_params), config.grid, config.seed,
                     pool_versions(config.metric), config.labelled_by, config.rule, config.human_filter, config.scenes_per_file)
 
@@ -168,7 +183,7 @@ def log_inputs(dataset: Dataset, plan: PoolPlan, log: str, tokens: tuple[str, ..
     inputs = dataset.upstream(INGEST.name, log, INGEST.command)
     for version in plan.metrics:
         inputs.update(dataset.upstream(version.cache_table, log, version.cache_stage.command))
-    inputs.update(plan.spec.upstream(dataset, log))
+    inputs.update(plan.spec.upstream(dataset, log, plan.generator))
     return {**inputs, "config": settings, "scenes": digest_json(list(tokens)), "code": __version__}
 
 
@@ -177,7 +192,7 @@ def _dispatch(shard, root, selection, plan, inputs, progress):
     return pool_log(shard, Dataset(root), split, tokens, plan, inputs[shard], progress)
 
 
-def run(config: PoolsConfig, generators: Mapping[str, GeneratorSpec] = GENERATORS) -> PoolsSummary:
+def run(config: PoolsConfig, generators: Mapping[str, GeneratorSpec | str] = GENERATORS) -> PoolsSummary:
     dataset = Dataset(config.dataset)
     plan = make_plan(config, dataset, generators)
     selection = select_scenes(dataset, config.scenes)
@@ -189,13 +204,16 @@ def run(config: PoolsConfig, generators: Mapping[str, GeneratorSpec] = GENERATOR
                             "k_opt": rule_label(plan.rule), "human_filter": plan.human_filter,
                             "scenes_per_file": plan.scenes_per_file, "schemas": {t: load_schema(t).version for t in TABLES}})
     inputs, blocked = plan_inputs(shards, lambda s: log_inputs(dataset, plan, s, selection[s][1], settings))
-    jobs = run_shards(POOLS.name, _dispatch, shards, dataset.root, selection, plan, inputs, workers=config.workers,
+    stage = pools_stage(plan.spec.name)
+    jobs = run_shards(stage.name, _dispatch, shards, dataset.root, selection, plan, inputs, workers=config.workers,
                       backend=config.backend, unit="scene", weights={s: len(selection[s][1]) for s in shards},
-                      progress=config.progress, blocked=blocked, complete=lambda s: dataset.is_current(POOLS.name, s, inputs[s]))
-    dataset.update_manifest(POOLS.name, {"generator": plan.generator.describe(), "metrics": list(plan.computed),
+                      progress=config.progress, blocked=blocked, complete=lambda s: dataset.is_current(stage.name, s, inputs[s]))
+    dataset.update_manifest(stage.name, {"generator": plan.generator.describe(), "metrics": list(plan.computed),
                                          "scenes": config.scenes, "failed": {r.shard: r.error for r in jobs.failed}})
-    pooled = dataset.has_table("labels")
-    figures = draw_figures(dataset, Path(config.figures_dir), config.figure_scenes) if config.figures_dir and pooled else []
+    generator = plan.spec.name
+    pooled = any(f.table == "labels" for m in dataset.markers(stage.name) for f in m.files)
+    figures = (draw_figures(dataset, Path(config.figures_dir), generator, config.figure_scenes)
+               if config.figures_dir and pooled else [])
     return PoolsSummary(jobs, int(jobs.total("scenes")), int(jobs.rows("candidates")), int(jobs.total("failed")),
-                        render_k_opt(dataset) if pooled else "", figures)
+                        render_k_opt(dataset, generator) if pooled else "", figures)
 

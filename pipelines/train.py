@@ -27,10 +27,9 @@ from clear_data.tables import Dataset, write_json
 from clear_models.train.config import TrainConfig
 from clear_models.train.distributed import Processes, barrier, setup, teardown
 from clear_models.train.loop import METRICS_FILE
+from pipelines.models import MODELS
 
 RUN_FILE = "run.json"
-# model → (module, function): each trains one network; imported only when asked for
-MODELS = {"vae": ("pipelines.train_vae", "train_vae")}
 
 
 def runner(model: str) -> Callable:

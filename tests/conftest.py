@@ -114,3 +114,23 @@ def pipeline_dataset(world_dataset, tmp_path_factory):
     config = pools.PoolsConfig.from_toml(root, grid=SchemeGrid(alphas=(0.0, 1.0), sizes=(4,)), metric="both", progress=False)
     assert pools.run(config).exit_code == 0
     return Dataset(root)
+
+
+@pytest.fixture(scope="session")
+def model_dataset(pipeline_dataset, tmp_path_factory):
+    """``pipeline_dataset`` plus bev features, a tiny VAE and a tiny decoder trained by the real jobs
+    (``models/vae/default``, ``models/decoder/default``)."""
+    import shutil
+
+    from clear_data.tables import Dataset
+    from pipelines.cli import main
+    from pipelines.features import FeaturesConfig
+    from pipelines.features import run as features
+
+    root = tmp_path_factory.mktemp("models") / "ds"
+    shutil.copytree(pipeline_dataset.root, root)
+    assert features(FeaturesConfig(root, progress=False)).exit_code == 0
+    tiny = ["--dataset", str(root), "--preset", "tiny", "--batch-size", "8", "--epochs", "2"]
+    assert main(["train", "vae", *tiny]) == 0
+    assert main(["train", "decoder", *tiny]) == 0
+    return Dataset(root)

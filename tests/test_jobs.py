@@ -29,8 +29,8 @@ def _copy(dataset: Dataset, parent: Path, name: str) -> Dataset:
 
 def _without_pools(dataset: Dataset, parent: Path, name: str) -> Dataset:
     out = _copy(dataset, parent, name)
-    for m in out.markers("pools"):
-        out.retract("pools", m.shard)
+    for m in out.markers("pools_drift-pca"):
+        out.retract("pools_drift-pca", m.shard)
     return out
 
 
@@ -62,7 +62,7 @@ def test_a_signal_stops_a_parallel_job_and_a_rerun_completes_it(pipeline_dataset
     command = [sys.executable, "-m", "pipelines.cli", "pools", "--dataset", str(dataset.root), "--workers", "2",
                "--config", str(parent / "grid.toml")]
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    staging = dataset.root / "_staging" / "pools"
+    staging = dataset.root / "_staging" / "pools_drift-pca"
     deadline = time.monotonic() + 120
     while not list(staging.rglob("*.parquet")) and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.02)
@@ -76,13 +76,13 @@ def test_a_signal_stops_a_parallel_job_and_a_rerun_completes_it(pipeline_dataset
     time.sleep(1.0)  # the resource trackers leave right after the parent
     assert not [p.pid for p in workers if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
     # what a reader sees: complete shards only, and `info` names the unfinished stage
-    committed = {m.shard for m in dataset.markers("pools")}
+    committed = {m.shard for m in dataset.markers("pools_drift-pca")}
     assert _visible(dataset) == set(_pool_files(dataset))
     assert all(Path(f).name.startswith(tuple(committed)) for f in _visible(dataset))
-    scenes = sum(m.extra["scenes"] for m in dataset.markers("pools"))
+    scenes = sum(m.extra["scenes"] for m in dataset.markers("pools_drift-pca"))
     if committed:
         assert cli(["sql", "--dataset", str(dataset.root), "--format", "csv", "SELECT count(*) FROM labels"]) == 0
-    assert "pools" in dataset.incomplete() and scenes < 81
+    assert "pools_drift-pca" in dataset.incomplete() and scenes < 81
     # a rerun finishes the job with the bytes of an uninterrupted run
     assert cli(["pools", "--dataset", str(dataset.root), "--config", str(parent / "grid.toml")]) == 0
     assert _pool_files(dataset) == expected and not dataset.incomplete()

@@ -25,6 +25,15 @@ def test_clear_data_imports_neither_torch_nor_transformers():
     assert out.stdout.strip().splitlines()[-1] == "[]"
 
 
+def test_the_cli_parser_loads_without_torch():
+    """Building every subcommand's parser stays light: `clear-data sql` answers in well under a second."""
+    code = ("import sys\nfrom pipelines.cli import build_parser\nbuild_parser()\n"
+            "print(sorted(n for n in ('torch', 'transformers', 'polars', 'duckdb') if n in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
 def test_dependencies_point_one_way():
     """pipelines → clear_data, clear_models; clear_models → clear_data; clear_data → neither."""
     forbidden = {"clear_data": ("pipelines", "clear_models", "torch", "transformers"), "clear_models": ("pipelines",)}

@@ -117,7 +117,7 @@ def test_small_run_tables_counts_and_failures(small):
     labels = dataset.read("labels")
     assert sorted(labels.column("scene_token").to_pylist()) == list(cached)
     assert set(labels.column("metrics").to_pylist()) == {"pdms"} and cand.column("epdms").null_count == cand.num_rows
-    failures = [f for f in dataset.read("failures").to_pylist() if f["stage"] == "pools"]
+    failures = [f for f in dataset.read("failures").to_pylist() if f["stage"] == "pools_drift-pca"]
     assert [(f["scene_token"], f["error_type"]) for f in failures] == [(spare, "SceneError")]
     assert "no metric_cache_v1 row" in failures[0]["error"]
     assert summary.exit_code == 1 and summary.failed_scenes == 1 and not summary.jobs.failed
@@ -181,7 +181,10 @@ def test_killed_job_shows_nothing_and_resumes_to_identical_bytes(small, base, tm
     import signal
     import time
 
-    from pipelines.pools import POOLS, run
+    from clear_data.pools import pools_stage
+    from pipelines.pools import run
+
+    POOLS = pools_stage("drift-pca")
 
     dataset, cached, spare, _ = small
     killed = _copy(base[0], tmp_path, "killed")
@@ -251,7 +254,7 @@ def test_failing_scene_is_recorded_and_the_job_goes_on(base, tmp_path):
                          drift_pca.SPEC.read_scenes, drift_pca.SPEC.upstream)
     summary = run(_config(dataset.root, cached, generator="fragile-test"), {**GENERATORS, spec.name: spec})
     assert summary.exit_code == 1 and summary.failed_scenes == 1 and summary.scenes == len(cached) - 1
-    rows = [r for r in dataset.read("failures").to_pylist() if r["stage"] == "pools"]
+    rows = [r for r in dataset.read("failures").to_pylist() if r["stage"] == "pools_fragile-test"]
     assert [(r["scene_token"], r["error_type"]) for r in rows] == [(victim, "SceneError")]
     assert "exploded on purpose" in rows[0]["error"]
     assert sorted(dataset.read("labels").column("scene_token").to_pylist()) == sorted(set(cached) - {victim})
@@ -286,18 +289,18 @@ def test_bad_scene_filter_and_malformed_tables_raise_named_errors(small):
     with pytest.raises(ConfigError, match="WHERE clause"):
         run(PoolsConfig.from_toml(dataset.root, scenes="no_such_column = 1", progress=False))
     labels = dataset.read_shard("labels", f"{dataset.read('labels').column('log_name')[0]}__part00000",
-                                {"split": "synthetic"})
-    writer = dataset.begin("pools", "bad")
+                                {"generator": "drift-pca", "split": "synthetic"})
+    writer = dataset.begin("pools_drift-pca", "bad")
     with pytest.raises(SchemaError, match="missing"):
-        writer.write("labels", labels.drop_columns(["k_opt"]), {"split": "synthetic"})
-    cand = dataset.read("candidates").slice(0, 4).drop_columns(["split"])
+        writer.write("labels", labels.drop_columns(["k_opt"]), {"generator": "drift-pca", "split": "synthetic"})
+    cand = dataset.read("candidates").slice(0, 4).drop_columns(["generator", "split"])
     import pyarrow as pa
 
     from clear_data.tables.codecs import nested
 
     short = cand.set_column(cand.schema.get_field_index("poses"), "poses", nested(np.zeros((4, 7, 3)), pa.float64()))
     with pytest.raises(ShapeError, match="expected length 8"):
-        writer.write("candidates", short, {"split": "synthetic"})
+        writer.write("candidates", short, {"generator": "drift-pca", "split": "synthetic"})
 
 
 def test_real_grid_sql_examples_and_figures(base, tmp_path):
@@ -317,7 +320,7 @@ def test_real_grid_sql_examples_and_figures(base, tmp_path):
         assert query(dataset, sql).num_rows > 0 or name == "expert_beats_all", name
     geometry = query(dataset, "SELECT alpha, avg(diversity_m) AS d, avg(expert_distance_m) AS e FROM schemes GROUP BY 1 ORDER BY 1").to_pydict()
     assert geometry["d"][0] > 2 * geometry["d"][-1] and geometry["e"][0] > 2 * geometry["e"][-1]
-    paths = draw_figures(dataset, tmp_path / "figures", scenes=2)
+    paths = draw_figures(dataset, tmp_path / "figures", "drift-pca", scenes=2)
     assert len(paths) == 5 and all(p.stat().st_size > 10_000 and p.read_bytes()[:4] == b"\x89PNG" for p in paths)
     assert {p.name for p in paths} >= {"pools_summary.png", "pools_scores.png", "pools_k_opt.png"}
 

@@ -103,7 +103,7 @@ def test_resumed_run_ends_with_the_same_weights_as_an_uninterrupted_one(tmp_path
     resumed = _train(tmp_path / "cut", config, corpus)
     assert resumed.resumed_from == 13 and resumed.finished
     assert _weights(tmp_path / "cut") == _weights(tmp_path / "whole")
-    again = _train(tmp_path / "again", config, corpus)
+    _train(tmp_path / "again", config, corpus)
     assert _weights(tmp_path / "again") == _weights(tmp_path / "whole")  # seeded: same weights every time
 
     log = read_log(tmp_path / "whole" / "train_log.parquet").to_pylist()

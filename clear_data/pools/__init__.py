@@ -6,11 +6,11 @@ from clear_data.pools.labels import KOptRule, SchemeStats, k_opt, scheme_geometr
 from clear_data.pools.metrics import CHOICES, pool_versions
 from clear_data.pools.pool import ScenePool, build_pool
 from clear_data.pools.schemes import DEFAULT_ALPHAS, DEFAULT_SIZES, Scheme, SchemeGrid, scheme_seed
-from clear_data.pools.shard import POOLS, TABLES, PoolPlan, pool_log
+from clear_data.pools.shard import TABLES, PoolPlan, pool_log, pools_stage
 
 __all__ = [
     "CHOICES", "DEFAULT_ALPHAS", "DEFAULT_SIZES", "DriftPcaConfig", "DriftPcaGenerator", "Generated", "Generator",
-    "GeneratorSpec", "KOptRule", "OracleScene", "POOLS", "PoolPlan", "ScenePool", "Scheme", "SchemeGrid", "SchemeStats",
+    "GeneratorSpec", "KOptRule", "OracleScene", "PoolPlan", "ScenePool", "Scheme", "SchemeGrid", "SchemeStats", "pools_stage",
     "TABLES", "build_pool", "k_opt", "pool_log", "pool_versions", "scheme_geometry", "scheme_seed", "scheme_stats",
     "scheme_values", "tie_values",
 ]

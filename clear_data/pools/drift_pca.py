@@ -134,11 +134,11 @@ def _build(dataset: Dataset, params: Mapping[str, Any]) -> DriftPcaGenerator:
     return DriftPcaGenerator(load_basis(dataset), config_from(params))
 
 
-def _read_scenes(dataset: Dataset, split: str, log: str) -> dict[str, OracleScene]:
+def _read_scenes(dataset: Dataset, split: str, log: str, generator: DriftPcaGenerator) -> dict[str, OracleScene]:
     return {token: OracleScene(token, p.expert, p.poses) for token, p in load_positives(dataset, split, log).items()}
 
 
-def _upstream(dataset: Dataset, log: str) -> dict[str, str]:
+def _upstream(dataset: Dataset, log: str, generator: DriftPcaGenerator) -> dict[str, str]:
     return {**dataset.upstream(POSITIVES.name, log, POSITIVES.command), **dataset.upstream(PCA.name, PCA_SHARD, PCA.command)}
 
 

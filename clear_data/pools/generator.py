@@ -84,8 +84,17 @@ class Generator(Protocol):
 class GeneratorSpec:
     name: str
     build: Callable[[Dataset, Mapping[str, Any]], Generator]  # (dataset, params) → generator, resources read
-    read_scenes: Callable[[Dataset, str, str], Mapping[str, Any]]  # (dataset, split, log) → token → scene input
-    upstream: Callable[[Dataset, str], dict[str, str]]  # (dataset, log) → input digests the pools of that log depend on
+    read_scenes: Callable[[Dataset, str, str, Generator], Mapping[str, Any]]  # (dataset, split, log, built) → token → input
+    upstream: Callable[[Dataset, str, Generator], dict[str, str]]  # (dataset, log, built) → digests a log's pools depend on
+
+
+def generator_checkpoint(generator: Generator) -> str:
+    """What candidate rows record as the generator's fitted resource: ``describe()["checkpoint"]`` when the
+    generator names one (clear-decoder: its weights' sha256), else a digest of ``describe()``."""
+    from clear_data.tables import digest_json
+
+    described = generator.describe()
+    return str(described.get("checkpoint") or digest_json(described)[:16])
 
 
 def check_request(alpha: float, n: int) -> None:

@@ -18,7 +18,7 @@ from clear_data.errors import ClearDataError, SceneError
 from clear_data.jobs import SceneFailure, ShardResult, Stage, failures_table
 from clear_data.pdm.cache.table import caches_from_table
 from clear_data.pdm.versions import MetricVersion
-from clear_data.pools.generator import Generator, GeneratorSpec
+from clear_data.pools.generator import Generator, GeneratorSpec, generator_checkpoint
 from clear_data.pools.labels import KOptRule
 from clear_data.pools.pool import build_pool
 from clear_data.pools.schemes import SchemeGrid
@@ -27,7 +27,11 @@ from clear_data.tables import Dataset
 from clear_data.trajectory.experts import read_log_experts
 
 TABLES = ("candidates", "schemes", "labels")
-POOLS = Stage("pools", TABLES + ("failures",), "clear-data pools")
+
+
+def pools_stage(generator: str) -> Stage:
+    """Pools of each generator are their own stage and ``generator=`` partition: they coexist and compare."""
+    return Stage(f"pools_{generator}", TABLES + ("failures",), f"clear-data pools --generator {generator}")
 
 
 def part_name(log: str, part: int) -> str:
@@ -66,10 +70,12 @@ def pool_log(shard: str, dataset: Dataset, split: str, tokens: tuple[str, ...], 
              progress) -> ShardResult:
     """Pools of one log's selected scenes, committed part by part with the log's marker."""
     cpu_start = time.process_time()
-    scenes = plan.spec.read_scenes(dataset, split, shard)
+    scenes = plan.spec.read_scenes(dataset, split, shard, plan.generator)
     experts = read_log_experts(dataset, split, shard)
     caches = {m.name: _read_caches(dataset, m, split, shard) for m in plan.metrics}
-    writer = dataset.begin(POOLS.name, shard)
+    stage = pools_stage(plan.spec.name)
+    checkpoint = generator_checkpoint(plan.generator)
+    writer = dataset.begin(stage.name, shard)
     failures, pooled = [], 0
     for part, start in enumerate(range(0, len(tokens), plan.scenes_per_file)):
         chunk = tokens[start:start + plan.scenes_per_file]
@@ -86,12 +92,12 @@ def pool_log(shard: str, dataset: Dataset, split: str, tokens: tuple[str, ...], 
                 failures.append(SceneFailure(token, exc))
             progress(1)
         if pools:
-            name, part_of = part_name(shard, part), {"split": split}
-            writer.write("candidates", candidates_table(pools, shard, plan.grid, plan.generator.name, plan.computed), part_of, name)
+            name, part_of = part_name(shard, part), {"generator": plan.spec.name, "split": split}
+            writer.write("candidates", candidates_table(pools, shard, plan.grid, checkpoint, plan.computed), part_of, name)
             writer.write("schemes", schemes_table(pools, shard, plan.grid, plan.computed), part_of, name)
             writer.write("labels", labels_table(pools, shard, plan.grid, plan.computed, plan.label_metric, plan.rule), part_of, name)
             pooled += len(pools)
-    writer.write("failures", failures_table(shard, failures), {"stage": POOLS.name})
+    writer.write("failures", failures_table(shard, failures), {"stage": stage.name})
     writer.commit(inputs, {"scenes": pooled, "failed": len(failures)})
     rows = {"candidates": pooled * plan.grid.total_candidates, "schemes": pooled * plan.grid.num_schemes, "labels": pooled,
             "failures": len(failures)}

@@ -63,7 +63,7 @@ def _scheme_rows(pools: Sequence[ScenePool], log_name: str, grid: SchemeGrid, pe
             "alpha": pa.array(alpha[ids], pa.float64()), "n": pa.array(sizes[ids], pa.int64())}
 
 
-def candidates_table(pools: Sequence[ScenePool], log_name: str, grid: SchemeGrid, generator: str,
+def candidates_table(pools: Sequence[ScenePool], log_name: str, grid: SchemeGrid, checkpoint: str,
                      computed: Sequence[str]) -> pa.Table:
     _check(pools)
     rows = grid.total_candidates * len(pools)
@@ -77,7 +77,7 @@ def candidates_table(pools: Sequence[ScenePool], log_name: str, grid: SchemeGrid
         "poses": nested(cat("poses"), pa.float64()),
         "anchor": pa.array(cat("anchor"), pa.int64()),
         "latent": nested(cat("latent"), pa.float64()),
-        "generator": _strings(generator, rows),
+        "checkpoint": _strings(checkpoint, rows),
         "seed": pa.array(np.concatenate([p.seeds[p.scheme_index] for p in pools]), pa.int64()),
         "metrics": _strings(metrics_label(computed), rows),
     }

@@ -12,6 +12,7 @@ from clear_data.jobs.stage import Stage
 from clear_data.positives.records import VocabularyEntries
 from clear_data.tables import Dataset
 from clear_data.tables.codecs import list_array_to_numpy, nested
+from clear_data.trajectory.imports import ImportedVocabulary
 from clear_data.trajectory.maneuvers import ManeuverConfig, classify_maneuvers, maneuver_names
 from clear_data.trajectory.pca import PcaBasis, ReconstructionErrors
 from clear_data.trajectory.vocabulary import Vocabulary
@@ -31,14 +32,29 @@ def vocabulary_table(vocab: Vocabulary, member_speed0: np.ndarray, config: Maneu
     k = len(vocab.cluster_size)
     mean_speed0 = np.bincount(vocab.labels, weights=member_speed0, minlength=k) / vocab.cluster_size  # (K,)
     names = maneuver_names(classify_maneuvers(vocab.poses, mean_speed0, config))  # (K,)
-    table = pa.table({
+    poses = vocab.poses.astype(np.float64)
+    return _entries_table(poses, pa.array(vocab.cluster_size.astype(np.int64)), mean_speed0, names, "kmeans", 2, poses), names
+
+
+def imported_vocabulary_table(vocab: ImportedVocabulary, config: ManeuverConfig) -> tuple[pa.Table, np.ndarray]:
+    """Rows of an imported vocabulary (no cluster sizes; the source poses at their own rate kept)."""
+    names = maneuver_names(classify_maneuvers(vocab.poses, vocab.speed0, config))  # (K,)
+    return _entries_table(vocab.poses, pa.nulls(len(vocab), pa.int64()), vocab.speed0, names, vocab.source,
+                          vocab.source_hz, vocab.source_poses), names
+
+
+def _entries_table(poses, cluster_size: pa.Array, speed0, names, source: str, source_hz: int, source_poses) -> pa.Table:
+    k = len(poses)
+    return pa.table({
         "entry_id": pa.array(np.arange(k, dtype=np.int64)),
-        "poses": nested(vocab.poses.astype(np.float64), pa.float64()),
-        "cluster_size": pa.array(vocab.cluster_size.astype(np.int64)),
-        "mean_speed0": pa.array(mean_speed0),
+        "poses": nested(poses, pa.float64()),  # (K, 8, 3)
+        "cluster_size": cluster_size,
+        "mean_speed0": pa.array(np.asarray(speed0, dtype=np.float64)),
         "maneuver": pa.array(names.tolist(), type=pa.string()),
+        "source": pa.repeat(pa.scalar(source, pa.string()), k),
+        "source_hz": pa.repeat(pa.scalar(source_hz, pa.int64()), k),
+        "source_poses": nested(np.asarray(source_poses, dtype=np.float64), pa.float64()),  # (K, 4·hz, 3)
     })
-    return table, names
 
 
 def vocabulary_sizes(dataset: Dataset) -> list[int]:
@@ -70,6 +86,19 @@ def read_vocabulary(dataset: Dataset, size: int) -> VocabularyEntries:
     maneuver = np.asarray(table.column("maneuver").to_pylist(), dtype=object)
     poses = list_array_to_numpy(table.column("poses"), (8, 3), "vocabulary.poses")
     return VocabularyEntries(entry_id, poses, maneuver)
+
+
+def read_source_poses(dataset: Dataset, size: int) -> tuple[np.ndarray, int]:
+    """The vocabulary's source poses (K, 4·hz, 3) in entry order, and hz (what a GTRS export writes back)."""
+    table = dataset.read("vocabulary", columns=["entry_id", "source_hz", "source_poses"], filter=ds.field("size") == size)
+    if table.num_rows == 0:
+        raise NoDataError(f"{dataset.root}: vocabulary of size {size} is empty")
+    table = table.take(pc.sort_indices(table, sort_keys=[("entry_id", "ascending")]))
+    rates = set(table.column("source_hz").to_pylist())
+    if len(rates) != 1:
+        raise SchemaError(f"{dataset.root}: vocabulary of size {size} mixes source rates {sorted(rates)}")
+    hz = rates.pop()
+    return list_array_to_numpy(table.column("source_poses"), (4 * hz, 3), "vocabulary.source_poses"), hz
 
 
 # -- PCA basis ----------------------------------------------------------------------------------

@@ -11,7 +11,6 @@ and drops the vision tower and the MTP head. Only text is fed; camera images are
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +19,7 @@ import torch
 
 from clear_data.errors import ConfigError
 from clear_models.llm.tokenizer import load_tokenizer, special_ids
+from clear_models.train.checkpoint import model_hash
 
 FULL, LINEAR = "full_attention", "linear_attention"
 
@@ -119,16 +119,6 @@ def save_model(model, tokenizer, directory: Path) -> Path:
     model.save_pretrained(str(directory))
     tokenizer.save_pretrained(str(directory))
     return directory
-
-
-def model_hash(model) -> str:
-    """sha256 over parameter names, dtypes, shapes and bytes (the ``llm_features`` model id)."""
-    h = hashlib.sha256()
-    for name, tensor in sorted(model.state_dict().items()):
-        t = tensor.detach().cpu().contiguous()
-        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}".encode())
-        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
-    return h.hexdigest()
 
 
 def describe(model) -> dict:

@@ -30,8 +30,8 @@ class MLP(nn.Module):
 
 
 def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-    """(B, L, D) LayerNorm output, (B, D) shift and scale → γ ⊙ x + β with γ = 1 + scale."""
-    return x * (1 + scale.unsqueeze(1)) + shift.unsqueeze(1)
+    """(..., L, D) LayerNorm output, (..., D) shift and scale → γ ⊙ x + β with γ = 1 + scale (per row of L)."""
+    return x * (1 + scale.unsqueeze(-2)) + shift.unsqueeze(-2)
 
 
 class AlphaEmbedder(nn.Module):
@@ -65,12 +65,31 @@ class MixerBlock(nn.Module):
         nn.init.zeros_(self.adaLN_modulation[-1].bias)
 
     def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        """x (B, L, D), c (B, C) → (B, L, D)."""
-        shift1, scale1, gate1, shift2, scale2, gate2 = self.adaLN_modulation(c).chunk(6, dim=-1)  # 6 × (B, D)
-        h = modulate(self.norm1(x), shift1, scale1)  # (B, L, D)
-        x = x + gate1.unsqueeze(1) * self.token_mlp(h.transpose(1, 2)).transpose(1, 2)  # mix across tokens
+        """x (..., L, D), c (..., C) broadcastable to x's leading dims → (..., L, D)."""
+        shift1, scale1, gate1, shift2, scale2, gate2 = self.adaLN_modulation(c).chunk(6, dim=-1)  # 6 × (..., D)
+        h = modulate(self.norm1(x), shift1, scale1)  # (..., L, D)
+        x = x + gate1.unsqueeze(-2) * self.token_mlp(h.transpose(-1, -2)).transpose(-1, -2)  # mix across tokens
         h = modulate(self.norm2(x), shift2, scale2)
-        return x + gate2.unsqueeze(1) * self.channel_mlp(h)  # mix across channels
+        return x + gate2.unsqueeze(-2) * self.channel_mlp(h)  # mix across channels
+
+
+class FinalLayer(nn.Module):
+    """DiT's final layer: adaLN-modulated LayerNorm, then a zero-initialised projection (the model's output
+    starts at zero: here the mean trajectory of the PCA basis)."""
+
+    def __init__(self, dim: int, out: int, cond_dim: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
+        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(cond_dim, 2 * dim))
+        self.linear = nn.Linear(dim, out)
+        for layer in (self.adaLN_modulation[-1], self.linear):
+            nn.init.zeros_(layer.weight)
+            nn.init.zeros_(layer.bias)
+
+    def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        """x (..., D), c (..., C) → (..., out)."""
+        shift, scale = self.adaLN_modulation(c).chunk(2, dim=-1)
+        return self.linear(self.norm(x) * (1 + scale) + shift)
 
 
 class PatchEmbed(nn.Module):

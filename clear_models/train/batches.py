@@ -75,9 +75,13 @@ class StreamBatches:
     """A ParquetStream in batches; ``to_batch`` turns the collated dict into the task's batch record, which
     keeps the rows' ``_position`` as its ``position`` (what :meth:`record` hands back to the stream)."""
 
-    def __init__(self, stream: ParquetStream, batch_size: int, to_batch: Callable[[dict[str, Any]], Any],
+    def __init__(self, stream: ParquetStream, batch_size: int, to_batch: Callable[[dict[str, Any]], Any], length: int,
                  num_workers: int = 0):
         self.stream, self.batch_size, self.to_batch, self.num_workers = stream, int(batch_size), to_batch, num_workers
+        self.length = int(length)  # full batches per epoch of this process (the rows it will read // batch_size)
+
+    def __len__(self) -> int:
+        return self.length
 
     def set_epoch(self, epoch: int) -> None:
         self.stream.set_epoch(epoch)

@@ -11,6 +11,7 @@ moment leaves the previous checkpoint or the new one, never a mix.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 from dataclasses import dataclass
@@ -125,3 +126,13 @@ def read_exported(run_dir: Path, name: str = "model") -> dict:
 def load_exported(module: torch.nn.Module, run_dir: Path, name: str = "model") -> torch.nn.Module:
     load_model(module, str(Path(run_dir) / f"{name}.safetensors"))
     return module
+
+
+def model_hash(model) -> str:
+    """sha256 over parameter names, dtypes, shapes and bytes (the id that rows made by a model record)."""
+    h = hashlib.sha256()
+    for name, tensor in sorted(model.state_dict().items()):
+        t = tensor.detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()

@@ -13,6 +13,7 @@ ends with the same weights, bit for bit, as one that never stopped.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -126,7 +127,8 @@ def train(task: Task, config: TrainConfig, run_dir: Path, run: str, processes: P
     while epoch < config.epochs and not stopped:
         batches.set_epoch(epoch)
         ddp.train()
-        for batch in batches:
+        left = (epoch + 1) * steps_per_epoch - step  # every epoch has exactly steps_per_epoch steps, on every rank
+        for batch in itertools.islice(batches, left):
             lr = learning_rate(step, total, config)
             for group in optimizer.param_groups:
                 group["lr"] = lr

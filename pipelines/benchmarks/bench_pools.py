@@ -103,7 +103,7 @@ def per_scene(root: Path, scenes: int) -> dict[str, float]:
         pool = build_pool(scene, plan.generator, grid, plan.seed, (metric,), {"pdms": cache}, plan.rule)
         times["build_pool"].append(clock() - t)
         t = clock()
-        write_parquet(candidates_table([pool], log, grid, plan.generator.name, plan.computed), tmp / "c.parquet")
+        write_parquet(candidates_table([pool], log, grid, "bench", plan.computed), tmp / "c.parquet")
         write_parquet(schemes_table([pool], log, grid, plan.computed), tmp / "s.parquet")
         write_parquet(labels_table([pool], log, grid, plan.computed, "pdms", plan.rule), tmp / "l.parquet")
         times["tables_write"].append(clock() - t)

@@ -7,7 +7,8 @@ of size K writes one k-means'd from kinematic rollouts (8 K of them): a small wo
 K distinct expert futures, so the vocabulary stage itself cannot build K = 4096 there. Then it
 times the phases of one scene (cache decode, scoring context, the batched K + 1 scoring call, gates
 + FPS) on the first few scenes, and the whole stage from scratch (done markers of the stage are
-removed first; the stage is deterministic, so the tables come back with the same bytes). The load
+retracted first, with what was built from them; the stage is deterministic, so its tables come back
+with the same bytes). The load
 average is printed beside the figures: the machine is shared.
 """
 
@@ -16,20 +17,21 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import time
 from pathlib import Path
 
 import numpy as np
-from clear_data.positives.inputs import read_log_experts, read_vocabulary, vocabulary_sizes
 
+from clear_data.navsim.stage import log_shards
 from clear_data.pdm.cache.table import caches_from_table
 from clear_data.pdm.scoring.batch import scoring_context
-from clear_data.pdm.scoring.evaluate import score_candidates
 from clear_data.pdm.versions import PDMS
-from clear_data.positives import AdmissionScores, SelectionConfig, admission_gates, farthest_point_sampling
-from clear_data.positives.sampling import scene_rng
+from clear_data.positives.config import SelectionConfig
+from clear_data.positives.select import select_positives
+from clear_data.positives.table import STAGE
 from clear_data.tables import Dataset
+from clear_data.trajectory.experts import read_log_experts
+from clear_data.trajectory.tables import VOCABULARY, read_vocabulary, vocabulary_shard, vocabulary_sizes
 from pipelines import metric_cache, positives
 
 
@@ -39,41 +41,38 @@ def ensure_vocabulary(dataset: Dataset, size: int, seed: int) -> float:
         return 0.0
     from clear_data.trajectory.kinematic import sample_trajectories
     from clear_data.trajectory.maneuvers import ManeuverConfig
+    from clear_data.trajectory.tables import vocabulary_table
     from clear_data.trajectory.vocabulary import KMeansConfig, build_vocabulary
-    from pipelines.vocabulary import vocabulary_table
 
     start = time.perf_counter()
     sample = sample_trajectories(8 * size, seed=seed)
     vocab = build_vocabulary(sample.poses, KMeansConfig(size=size, seed=seed, max_iter=10))
-    dataset.write_shard("vocabulary", vocabulary_table(vocab, sample.speed0, ManeuverConfig())[0], "vocabulary",
-                        {"size": str(size)})
+    writer = dataset.begin(VOCABULARY.name, vocabulary_shard(size))
+    writer.write("vocabulary", vocabulary_table(vocab, sample.speed0, ManeuverConfig())[0], {"size": str(size)},
+                 name="vocabulary")
+    writer.commit({"benchmark": "kinematic", "seed": seed}, {"size": size, "source": "kinematic", "source_hz": 2})
     return time.perf_counter() - start
 
 
 def phase_times(dataset: Dataset, size: int, scenes: int, selection: SelectionConfig) -> dict[str, float]:
     """Median seconds per scene of each phase, over the first ``scenes`` scenes of the first log."""
     vocabulary = read_vocabulary(dataset, size)
-    splits = metric_cache.log_shards(dataset)
-    log = sorted(splits)[0]
+    logs = log_shards(dataset)
+    log = sorted(logs)[0]
+    split = logs[log][0]
     start = time.perf_counter()
-    caches = caches_from_table(dataset.read_shard("metric_cache_v1", log, {"split": splits[log]}))
+    caches = caches_from_table(dataset.read_shard(PDMS.cache_table, log, {"split": split}))
     decode = (time.perf_counter() - start) / max(len(caches), 1)
-    experts = read_log_experts(dataset, splits[log], log)
-    rows = {"context": [], "score": [], "gates_fps": []}
+    experts = read_log_experts(dataset, split, log)
+    rows = {"context": [], "score_gates_fps": []}
     for cache in caches[:scenes]:
         t0 = time.perf_counter()
         context = scoring_context(cache)
         t1 = time.perf_counter()
-        batch = np.concatenate([vocabulary.poses, experts[cache.scene_token][0][None]])  # (K + 1, 8, 3)
-        scores = AdmissionScores.of(score_candidates(PDMS, cache, batch, context=context))
-        t2 = time.perf_counter()
-        feasible = np.flatnonzero(admission_gates(scores, selection.thresholds).all(axis=0)[:size])
-        if len(feasible):
-            start_row = int(scene_rng(selection.seed, cache.scene_token).integers(len(feasible)))
-            farthest_point_sampling(vocabulary.poses[feasible], selection.max_positives, start_row)
+        poses, maneuver = experts[cache.scene_token]
+        select_positives(cache, vocabulary, poses, maneuver, selection, PDMS, context)  # K + 1 scored in one call
         rows["context"].append(t1 - t0)
-        rows["score"].append(t2 - t1)
-        rows["gates_fps"].append(time.perf_counter() - t2)
+        rows["score_gates_fps"].append(time.perf_counter() - t1)
     return {"decode_s": decode, **{f"{k}_s": float(np.median(v)) for k, v in rows.items()}}
 
 
@@ -96,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     vocab_s = ensure_vocabulary(dataset, args.size, args.seed)
     config = positives.PositivesConfig(dataset.root, args.size, args.max_positives, args.workers, args.seed, progress=False)
     phases = phase_times(dataset, args.size, args.phase_scenes, config.selection())
-    shutil.rmtree(dataset.root / "_done" / positives.STAGE, ignore_errors=True)
+    for marker in dataset.markers(STAGE.name):  # redo the stage from scratch (and retract what was built on it)
+        dataset.retract(STAGE.name, marker.shard)
     summary = positives.run(config)
     row = {
         "dataset": str(dataset.root), "size": args.size, "max_positives": args.max_positives, "workers": args.workers,
@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         print(summary.render())
         p = row["phases_s"]
         print(f"per scene (median of {args.phase_scenes}): decode {p['decode_s']} s, scoring context {p['context_s']} s, "
-              f"score K+1={args.size + 1} {p['score_s']} s, gates+FPS {p['gates_fps_s']} s")
+              f"score K+1={args.size + 1} + gates + FPS {p['score_gates_fps_s']} s")
         print(f"stage {row['stage_s']} s wall for {summary.scenes_computed} scenes = {row['s_per_scene_wall']} s/scene "
               f"with {args.workers} worker(s) ({row['s_per_scene']} s/scene of task time); "
               f"load average {row['load_avg'][0]} → {row['load_avg'][1]}")

@@ -176,12 +176,22 @@ def _score(args) -> int:
 
 # -- trajectory space, pools -------------------------------------------------------------------
 def _add_vocabulary(sub):
-    p = parser(sub, "vocabulary", "k-means vocabulary of expert futures → table vocabulary")
+    p = parser(sub, "vocabulary", "k-means vocabulary of expert futures, or an imported vocabulary file → table vocabulary",
+               description="k-means vocabulary of expert futures → table vocabulary (partition size=K).\n"
+                           "--import FILE reads the field's vocabularies instead: GTRS/ZTRS traj_final/{K}.npy (K x 40 x 3, "
+                           "10 Hz), WoTE/Hydra anchors (K x 8 x 3, 2 Hz), any (K, 4*hz, 3) .npy or a .parquet with a poses "
+                           "column;\nthe 2 Hz poses (t = 0.5 .. 4 s) are what every stage scores, the source poses are kept.")
     dataset_arg(p)
-    p.add_argument("--size", type=int, default=4096, help="number of entries K (the field uses 4096 or 8192)")
+    p.add_argument("--size", type=int, default=None,
+                   help="number of entries K (k-means default 4096; the field uses 4096, 8192 or 16384); with --import: "
+                        "the file's K, checked if given")
     p.add_argument("--split", action="append", default=None, help="scenes split to cluster (repeatable; default all)")
     p.add_argument("--seed", type=int, default=0, help="k-means++ seed")
     p.add_argument("--max-iter", type=int, default=30, help="Lloyd iterations at most")
+    p.add_argument("--import", dest="import_file", type=Path, default=None, metavar="FILE",
+                   help="read this vocabulary file (.npy or .parquet) instead of clustering")
+    p.add_argument("--hz", type=int, choices=(10, 2), default=None,
+                   help="pose rate of the --import file (default: 40 poses → 10, 8 poses → 2)")
     p.set_defaults(func=_vocabulary)
 
 
@@ -189,7 +199,9 @@ def _vocabulary(args) -> int:
     from pipelines.vocabulary import VocabularyConfig, run
 
     splits = tuple(args.split) if args.split else None
-    print(run(VocabularyConfig(args.dataset, args.size, splits, args.seed, args.max_iter)).render())
+    size = args.size if args.size is not None or args.import_file is not None else 4096
+    print(run(VocabularyConfig(args.dataset, size, splits, args.seed, args.max_iter, import_file=args.import_file,
+                               hz=args.hz)).render())
     return 0
 
 
@@ -245,7 +257,10 @@ def _add_pools(sub):
     p = parser(sub, "pools", "candidate pools per scene and scheme, PDM-scored, with k_opt labels → tables candidates, "
                               "schemes, labels")
     dataset_arg(p)
-    p.add_argument("--generator", default=None, help="drift-pca (default, pipelines/configs/pools.toml)")
+    p.add_argument("--generator", default=None,
+                   help="drift-pca (default, pipelines/configs/pools.toml) | clear-decoder | vocabulary | constant-velocity")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="clear-decoder: its run directory (default DATASET/models/decoder/default)")
     p.add_argument("--scenes", default=None, help="SQL WHERE clause over the scenes table, e.g. \"log_name LIKE '2021.05%%'\"")
     workers_arg(p)
     p.add_argument("--backend", choices=("loky", "ray"), default="loky", help="ray: connect to RAY_ADDRESS or start a local Ray")
@@ -259,7 +274,8 @@ def _add_pools(sub):
 def _pools(args) -> int:
     from pipelines.pools import PoolsConfig, run
 
-    config = PoolsConfig.from_toml(args.dataset, args.config, generator=args.generator, scenes=args.scenes,
+    config = PoolsConfig.from_toml(args.dataset, args.config, generator=args.generator, checkpoint=args.checkpoint,
+                                   scenes=args.scenes,
                                    workers=args.workers, backend=args.backend, metric=args.metric, figures_dir=args.figures)
     summary = run(config)
     print(summary.render())

@@ -43,7 +43,7 @@ def _features(args) -> int:
 
 
 def _add_train(sub):
-    from pipelines.train import MODELS
+    from pipelines.models import MODELS
 
     p = parser(sub, "train", "train one of CLEAR's networks → DATASET/models/<model>/<run>/",
                description="Train one of CLEAR's networks with the shared loop. Settings: pipelines/configs/"

@@ -1,0 +1,66 @@
+"""The decoder's objective as pure functions of codes and trajectories (the paper's Eqs. 1–4).
+
+For the N candidates τ_i of a scene, with z_i = enc(τ_i) through the frozen VAE encoder:
+
+* soft assignment: w_ip = softmax_p(−‖z_i − V_pos,p‖² / T) over the scene's positives;
+  V_pos(i) = Σ_p w_ip V_pos,p (a scene without positives uses V_GT);
+* attraction A_i = (1 − α) V_pos(i) + α V_GT;  repulsion R_i = mean_{j≠i} z_j;
+* target V_i = A_i − R_i (``paper``: Eq. 3 as written) or z_i + (A_i − R_i) (``drifting``: Drifting
+  Models' regression onto the drifted sample, A − R being the attraction minus the repulsion
+  displacement); L_drift = mean_i ‖z_i − sg(V_i)‖²;
+* L_WTA = α · min_i ‖τ_i − τ_GT‖₁ (mean over waypoints of |dx| + |dy| + 10 m/rad · |dheading|).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from clear_models.vae.loss import HEADING_SCALE_M, unwrap_heading
+
+
+def soft_assignment(z: torch.Tensor, positives: torch.Tensor, mask: torch.Tensor, temperature: float) -> torch.Tensor:
+    """z (B, N, Z), positives (B, P, Z), mask (B, P) → weights (B, N, P), rows summing to 1 (0 where P = 0)."""
+    distance = torch.cdist(z, positives).square()  # (B, N, P)
+    logits = (-distance / temperature).masked_fill(~mask[:, None, :], float("-inf"))
+    weights = torch.softmax(logits, dim=-1)
+    return torch.nan_to_num(weights, nan=0.0)  # scenes without positives: all −inf → NaN → 0
+
+
+def attraction(weights: torch.Tensor, positives: torch.Tensor, expert: torch.Tensor, alpha: torch.Tensor,
+               has_positives: torch.Tensor) -> torch.Tensor:
+    """(B, N, P), (B, P, Z), (B, Z), (B,), (B,) bool → A (B, N, Z) = (1 − α) V_pos(i) + α V_GT."""
+    v_pos = weights @ positives  # (B, N, Z)
+    v_pos = torch.where(has_positives[:, None, None], v_pos, expert[:, None, :])
+    a = alpha[:, None, None]
+    return (1 - a) * v_pos + a * expert[:, None, :]
+
+
+def repulsion(z: torch.Tensor) -> torch.Tensor:
+    """(B, N, Z) → R (B, N, Z), the mean of the other candidates' codes."""
+    n = z.shape[1]
+    return (z.sum(dim=1, keepdim=True) - z) / (n - 1)
+
+
+def drift_target(z: torch.Tensor, attract: torch.Tensor, repel: torch.Tensor, target: str) -> torch.Tensor:
+    """The regression target V_i, without gradient."""
+    drift = attract - repel
+    return (drift if target == "paper" else z + drift).detach()
+
+
+def drift_loss(z: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """mean_i ‖z_i − V_i‖² over candidates and scenes."""
+    return (z - target).square().sum(dim=-1).mean()
+
+
+def trajectory_l1(candidates: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
+    """(B, N, 8, 3), (B, 8, 3) → (B, N) mean per-waypoint |dx| + |dy| + 10 m/rad · |dheading| (headings unwrapped)."""
+    b, n = candidates.shape[:2]
+    cand = unwrap_heading(candidates.reshape(b * n, -1, 3)).reshape(b, n, -1, 3)
+    gt = unwrap_heading(expert)[:, None]
+    diff = (cand - gt).abs()
+    return (diff[..., 0] + diff[..., 1] + HEADING_SCALE_M * diff[..., 2]).mean(dim=-1)
+
+
+def wta_loss(candidates: torch.Tensor, expert: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
+    """α · min_i ‖τ_i − τ_GT‖₁, averaged over scenes: only the closest candidate gets the gradient."""
+    return (alpha * trajectory_l1(candidates, expert).min(dim=1).values).mean()

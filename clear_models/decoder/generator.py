@@ -1,0 +1,94 @@
+"""``clear-decoder``: the trained CLEAR decoder as a pool generator.
+
+It reads a :class:`~clear_data.pools.inputs.PlannerScene` — the scene's feature tokens, ego state and
+command — and nothing else: no expert future, no positives. ``seed`` fixes the N noise vectors, so
+a scheme's candidates are reproducible; the candidate rows record the sha256 of the weights
+(``checkpoint``) and the latent column holds F_traj, the features the scorer reads.
+
+Parameters (``[generators.clear-decoder]`` of the pools config, or ``clear-data pools --checkpoint``):
+``checkpoint`` — a decoder run directory (default ``DATASET/models/decoder/default``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+from clear_data.errors import ConfigError
+from clear_data.features.table import features_stage
+from clear_data.pools.drift_pca import basis_fingerprint
+from clear_data.pools.generator import Generated, GeneratorSpec, check_request
+from clear_data.pools.inputs import PlannerScene, read_planner_scenes
+from clear_data.tables import Dataset
+from clear_data.trajectory.tables import PCA, PCA_SHARD, load_basis
+from clear_models.data.batch import PlannerInputs
+from clear_models.decoder.config import DecoderConfig
+from clear_models.decoder.model import ClearDecoder
+from clear_models.train.checkpoint import load_exported, model_hash, read_exported
+
+NAME = "clear-decoder"
+
+
+def load_decoder(run_dir: Path, dataset: Dataset) -> tuple[ClearDecoder, dict]:
+    """The exported decoder of a run (eval mode, frozen) and its config; the dataset's PCA basis must be the
+    one it was trained with."""
+    meta = read_exported(run_dir)
+    basis = load_basis(dataset)
+    if meta["pca_basis"] != basis_fingerprint(basis):
+        raise ConfigError(f"{run_dir}: the decoder was trained with PCA basis {meta['pca_basis']}, {dataset.root} has "
+                          f"{basis_fingerprint(basis)}; retrain it (`clear-data train decoder`) after `clear-data pca`")
+    f = meta["features"]
+    model = ClearDecoder(DecoderConfig(**meta["config"]), f["tokens"], f["dim"], basis)
+    return load_exported(model, run_dir).eval().requires_grad_(False), meta
+
+
+@dataclass
+class ClearDecoderGenerator:
+    model: ClearDecoder
+    encoder: str  # the features table's encoder it reads
+    checkpoint: str  # sha256 of the weights
+    run_dir: str
+    name: str = NAME
+
+    def describe(self) -> dict[str, Any]:
+        return {"generator": self.name, "checkpoint": self.checkpoint, "run": self.run_dir, "encoder": self.encoder}
+
+    def generate(self, scene: PlannerScene, alpha: float, n: int, seed: int) -> Generated:
+        check_request(alpha, n)
+        g = torch.Generator().manual_seed(int(seed))
+        noise = torch.randn(1, n, self.model.config.noise_dim, generator=g)  # (1, n, noise_dim)
+        with torch.no_grad():
+            out = self.model(PlannerInputs.of([scene]), torch.tensor([float(alpha)]), noise)
+        poses = out.poses[0].double().numpy()  # (n, 8, 3)
+        return Generated(poses, np.full(n, -1, np.int64), out.features[0].double().numpy())
+
+
+def _run_dir(dataset: Dataset, params: Mapping[str, Any]) -> Path:
+    unknown = sorted(set(params) - {"checkpoint"})
+    if unknown:
+        raise ConfigError(f"{NAME}: unknown parameters {unknown}; known ['checkpoint']")
+    given = params.get("checkpoint") or ""
+    return Path(given) if given else dataset.root / "models" / "decoder" / "default"
+
+
+def _build(dataset: Dataset, params: Mapping[str, Any]) -> ClearDecoderGenerator:
+    torch.set_num_threads(1)  # the pool job parallelises over logs; generation is a small part of a pool's cost
+    run_dir = _run_dir(dataset, params)
+    model, meta = load_decoder(run_dir, dataset)
+    return ClearDecoderGenerator(model, meta["features"]["encoder"], model_hash(model), str(run_dir))
+
+
+def _read_scenes(dataset: Dataset, split: str, log: str, generator: ClearDecoderGenerator) -> dict[str, PlannerScene]:
+    return read_planner_scenes(dataset, split, log, generator.encoder)
+
+
+def _upstream(dataset: Dataset, log: str, generator: ClearDecoderGenerator) -> dict[str, str]:
+    stage = features_stage(generator.encoder)
+    return {**dataset.upstream(stage.name, log, stage.command), **dataset.upstream(PCA.name, PCA_SHARD, PCA.command)}
+
+
+SPEC = GeneratorSpec(NAME, _build, _read_scenes, _upstream)
