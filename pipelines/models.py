@@ -6,4 +6,7 @@ Kept apart from ``pipelines.train`` so the CLI can list them without importing t
 MODELS = {
     "vae": ("pipelines.train_vae", "train_vae"),
     "decoder": ("pipelines.train_decoder", "train_decoder"),
+    "scheduler": ("pipelines.train_scheduler", "train_scheduler"),
+    "scorer": ("pipelines.train_scorer", "train_scorer"),
+    "llm": ("pipelines.train_llm", "train_llm"),
 }

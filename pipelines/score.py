@@ -125,13 +125,17 @@ def _score_log(job: LogJob, root: Path, config: ScoreConfig) -> list[tuple[np.nd
     return [(rows, scores) for rows, scores, _ in scored.values()]
 
 
-def run(config: ScoreConfig) -> ScoreSummary:
-    start = time.perf_counter()
+def score_in_dataset(candidates: Candidates, dataset: Dataset, config: ScoreConfig, source: str) -> pa.Table:
+    """Scores of ``candidates`` against ``dataset``, as the output table (not written; ``source`` names them in errors).
+
+    Builds the metric cache of the logs the candidates touch (resumable), scores each log's scenes
+    in time order (EC pairs need the preceding scene first) and keeps a row for every candidate:
+    a scene that failed its metric cache keeps ``valid`` false and the error. Shared by ``score``
+    and ``evaluate``; ``config.candidates`` is not read here.
+    """
     version = metric_version(config.metric)
-    candidates = read_candidates(config.candidates)
-    dataset, where = prepare_dataset(config)
     scenes = dataset.read("scenes", columns=["scene_token", "log_name", "split", "prev_scene_token"]).to_pylist()
-    check_known_scenes(candidates, {s["scene_token"] for s in scenes}, str(config.candidates))
+    check_known_scenes(candidates, {s["scene_token"] for s in scenes}, source)
     wanted = set(candidates.scene_token.tolist())
     logs = {s["log_name"]: s["split"] for s in scenes if s["scene_token"] in wanted}
     summary = metric_cache.run(metric_cache.MetricCacheConfig(dataset.root, version.name, config.workers,
@@ -152,6 +156,14 @@ def run(config: ScoreConfig) -> ScoreSummary:
     per_log = parallel_map(_score_log, jobs, dataset.root, config, workers=config.workers, desc="score",
                            unit="log", progress=config.progress)
     results = [item for chunk in per_log for item in chunk]
-    table = scores_table(version, candidates, results, errors, str(config.out))
+    return scores_table(version, candidates, results, errors, str(config.out))
+
+
+def run(config: ScoreConfig) -> ScoreSummary:
+    start = time.perf_counter()
+    version = metric_version(config.metric)
+    candidates = read_candidates(config.candidates)
+    dataset, where = prepare_dataset(config)
+    table = score_in_dataset(candidates, dataset, config, str(config.candidates))
     write_parquet(table, Path(config.out))
     return ScoreSummary(table, Path(config.out), version.name, where, time.perf_counter() - start)

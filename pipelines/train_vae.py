@@ -6,12 +6,13 @@ import json
 
 from clear_data.tables import Dataset, write_json
 from clear_data.trajectory.maneuvers import MANEUVER_NAMES
+from clear_models.metrics import confusion
 from clear_models.train.distributed import Processes
 from clear_models.train.loop import METRICS_FILE, TrainResult, train
 from clear_models.vae.config import preset
 from clear_models.vae.data import load_corpus
 from clear_models.vae.report import plot_confusion, plot_latents
-from clear_models.vae.task import VaeTask, confusion
+from clear_models.vae.task import VaeTask
 
 
 def train_vae(job, dataset: Dataset, processes: Processes) -> tuple[TrainResult, list[str]]:

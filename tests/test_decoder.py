@@ -124,7 +124,7 @@ def test_decoder_trains_from_the_tables_and_draws_figure2(model_dataset):
     assert metrics["heldout_constant_velocity_ade_m"] > 0
     assert (run / "figure2.png").stat().st_size > 10_000 and len(list((run / "figure2").glob("eval_*.npz"))) == 2
     meta = json.loads((run / "model.json").read_text())
-    assert meta["features"]["encoder"] == "bev" and meta["drift"]["target"] == "drifting"
+    assert meta["features"]["encoder"] == "bev" and meta["drift"]["target"] == "paper"
 
 
 def test_clear_decoder_generates_pools_from_planner_inputs_only(model_dataset, tmp_path):
@@ -144,7 +144,8 @@ def test_clear_decoder_generates_pools_from_planner_inputs_only(model_dataset, t
     scene = next(iter(scenes.values()))
     assert isinstance(scene, PlannerScene) and scene.features.shape == (64, 576)
     a, b = generator.generate(scene, 0.5, 16, seed=3), generator.generate(scene, 0.5, 16, seed=3)
-    assert np.array_equal(a.poses, b.poses) and a.poses.shape == (16, 8, 3) and a.latent.shape == (16, 32)
+    assert np.array_equal(a.poses, b.poses) and a.poses.shape == (16, 8, 3) and a.latent.shape == (16, 4)
+    assert generator.decode(scene, 0.5, 16, seed=3).features.shape == (1, 16, 32)  # F_traj, regenerated on demand
     assert not np.array_equal(a.poses, generator.generate(scene, 0.5, 16, seed=4).poses)
     config = root / "grid.toml"
     config.write_text("[grid]\nalphas = [0.0, 1.0]\nsizes = [4]\n")

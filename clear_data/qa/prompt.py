@@ -17,12 +17,23 @@ and never the route, the expert future, or which light governs the ego: those ar
 questions ask. Coordinates are metres in the current rear-axle frame (x forward, y left), as
 NAVSIM's; numbers are rounded to 0.1 m, 0.1 m/s and 0.01 rad. ``PROMPT_VERSION`` names this
 layout; bump it whenever the text changes.
+
+:class:`PromptView` shortens a stored prompt for an LLM that is slow per token (the tiny model
+trains on two CPU cores): it drops the constant header line, the objects behind the rear axle
+(``x < 0``: no question asks about them — the lead vehicle, the VRUs and the most influential
+object are all ahead of the front bumper) and keeps at most ``max_objects`` of the rest (the
+list is nearest first). It reads the text back (:func:`view_prompt`), so it works on any ``qa``
+table of this layout without rerunning the stage; the default view is the identity.
 """
 
 from __future__ import annotations
 
+import re
+from dataclasses import dataclass
+
 import numpy as np
 
+from clear_data.errors import ConfigError, SchemaError
 from clear_data.geometry import absolute_to_relative, wrap
 from clear_data.qa.config import QaConfig
 from clear_data.qa.context import QaMap, SceneObservation
@@ -31,6 +42,8 @@ from clear_data.qa.text import fmt
 PROMPT_VERSION = 1
 COMMANDS = ("turn left", "go straight", "turn right", "unknown")  # NAVSIM driving_command one-hot order
 HEADER = "Driving scene. Positions are metres in the ego frame (x forward, y left, from the rear axle)."
+OBJECTS = "Objects (category, x, y, speed m/s): "
+_OBJECT = re.compile(r"(?P<category>[a-z_]+) \((?P<x>-?\d+(?:\.\d+)?), -?\d+(?:\.\d+)?, \d+(?:\.\d+)?\)")
 
 
 def command_name(one_hot: np.ndarray) -> str:
@@ -84,7 +97,44 @@ def scene_prompt(obs: SceneObservation, qmap: QaMap, config: QaConfig) -> str:
     lines.append("Traffic lights (x, y, movement, state): "
                  + (" ".join(f"({fmt(x, 1)}, {fmt(y, 1)}, {m}, {s})" for x, y, m, s in lights) if lights else "none") + ".")
     objects = objects_in_view(obs, config)
-    lines.append("Objects (category, x, y, speed m/s): "
+    lines.append(OBJECTS
                  + ("; ".join(f"{c} ({fmt(x, 1)}, {fmt(y, 1)}, {fmt(v, 1)})" for c, x, y, v in objects) if objects else "none")
                  + ".")
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class PromptView:
+    """What of a stored prompt an LLM reads (see the module docstring); the default keeps all of it."""
+
+    header: bool = True  # keep the constant first line (HEADER)
+    objects_behind: bool = True  # keep objects whose centre is behind the rear axle (x < 0)
+    max_objects: int | None = None  # keep at most this many objects (nearest first); None: all listed
+
+    def __post_init__(self) -> None:
+        if self.max_objects is not None and (not isinstance(self.max_objects, int) or self.max_objects < 0):
+            raise ConfigError(f"prompt view: max_objects must be a non-negative integer or None, got {self.max_objects!r}")
+
+    @property
+    def identity(self) -> bool:
+        return self.header and self.objects_behind and self.max_objects is None
+
+
+def view_prompt(prompt: str, view: PromptView) -> str:
+    """``prompt`` (this module's layout, ``PROMPT_VERSION``) as ``view`` shows it; a text of another
+    layout is a :class:`~clear_data.errors.SchemaError`."""
+    if view.identity:
+        return prompt
+    lines = prompt.split("\n")
+    if lines[0] != HEADER or not lines[-1].startswith(OBJECTS) or not lines[-1].endswith("."):
+        raise SchemaError(f"prompt view: not a layout-{PROMPT_VERSION} scene prompt: {prompt[:80]!r}…")
+    body = lines[-1][len(OBJECTS):-1]
+    objects = [] if body == "none" else body.split("; ")
+    matches = [_OBJECT.fullmatch(o) for o in objects]
+    if not all(matches):
+        raise SchemaError(f"prompt view: unreadable objects line {lines[-1][:80]!r}…")
+    kept = [o for o, m in zip(objects, matches) if view.objects_behind or float(m["x"]) >= 0.0]
+    if view.max_objects is not None:
+        kept = kept[:view.max_objects]
+    lines[-1] = OBJECTS + ("; ".join(kept) if kept else "none") + "."
+    return "\n".join(lines if view.header else lines[1:])

@@ -31,7 +31,8 @@ class DecoderConfig:
 
 @dataclass(frozen=True)
 class DriftConfig:
-    target: str = "drifting"  # see TARGETS; the default was picked by measurement (README, issue note)
+    target: str = "paper"  # see TARGETS; picked by measurement: with R_i the plain mean of the other codes, "drifting"
+    # has no fixed point (each step widens the spread by 1/(N−1)) and diverged on the 1,512-scene world (README)
     temperature: float = 1.0  # soft assignment to positives: softmax(−‖z_i − V_pos‖² / temperature), latent units
     drift_weight: float = 1.0
     wta_weight: float = 1.0  # the WTA term is α · min_i ‖τ_i − τ_GT‖₁ (m per waypoint, heading × 10 m/rad)
@@ -46,9 +47,10 @@ class DriftConfig:
             raise ConfigError(f"drift: need temperature > 0, candidates >= 2, 0 <= alpha_low <= alpha_high <= 1, got {self}")
 
 
-PRESETS = {
+PRESETS = {  # small: the default, ≥ 100 scenes/s at N = 64 on 2 CPU cores (pipelines/benchmarks/bench_decoder.py)
     "tiny": DecoderConfig(dim=32, scene_queries=4, heads=2, depth=2, token_hidden=16, channel_hidden=64, noise_dim=8),
-    "small": DecoderConfig(),
+    "small": DecoderConfig(dim=64, scene_queries=4, heads=4, depth=4, token_hidden=32, channel_hidden=128, noise_dim=16),
+    "base": DecoderConfig(),
     "paper": DecoderConfig(dim=256, scene_queries=16, heads=8, depth=8, token_hidden=128, channel_hidden=1024, noise_dim=32),
 }
 

@@ -3,7 +3,9 @@
 It reads a :class:`~clear_data.pools.inputs.PlannerScene` — the scene's feature tokens, ego state and
 command — and nothing else: no expert future, no positives. ``seed`` fixes the N noise vectors, so
 a scheme's candidates are reproducible; the candidate rows record the sha256 of the weights
-(``checkpoint``) and the latent column holds F_traj, the features the scorer reads.
+(``checkpoint``), the seed, and in ``latent`` the PCA coefficients (as ``drift-pca``). F_traj, the
+features the scorer reads, is 4× wider than a pool's poses; it is not stored but regenerated from
+(scene, α, N, seed) by :meth:`ClearDecoderGenerator.decode` — bit for bit the same forward pass.
 
 Parameters (``[generators.clear-decoder]`` of the pools config, or ``clear-data pools --checkpoint``):
 ``checkpoint`` — a decoder run directory (default ``DATASET/models/decoder/default``).
@@ -27,7 +29,7 @@ from clear_data.tables import Dataset
 from clear_data.trajectory.tables import PCA, PCA_SHARD, load_basis
 from clear_models.data.batch import PlannerInputs
 from clear_models.decoder.config import DecoderConfig
-from clear_models.decoder.model import ClearDecoder
+from clear_models.decoder.model import ClearDecoder, DecoderOutput
 from clear_models.train.checkpoint import load_exported, model_hash, read_exported
 
 NAME = "clear-decoder"
@@ -57,14 +59,18 @@ class ClearDecoderGenerator:
     def describe(self) -> dict[str, Any]:
         return {"generator": self.name, "checkpoint": self.checkpoint, "run": self.run_dir, "encoder": self.encoder}
 
-    def generate(self, scene: PlannerScene, alpha: float, n: int, seed: int) -> Generated:
+    def decode(self, scene: PlannerScene, alpha: float, n: int, seed: int) -> DecoderOutput:
+        """The decoder's full output for one scene and scheme (poses, coefficients, F_traj), batch of one."""
         check_request(alpha, n)
         g = torch.Generator().manual_seed(int(seed))
         noise = torch.randn(1, n, self.model.config.noise_dim, generator=g)  # (1, n, noise_dim)
         with torch.no_grad():
-            out = self.model(PlannerInputs.of([scene]), torch.tensor([float(alpha)]), noise)
+            return self.model(PlannerInputs.of([scene]), torch.tensor([float(alpha)]), noise)
+
+    def generate(self, scene: PlannerScene, alpha: float, n: int, seed: int) -> Generated:
+        out = self.decode(scene, alpha, n, seed)
         poses = out.poses[0].double().numpy()  # (n, 8, 3)
-        return Generated(poses, np.full(n, -1, np.int64), out.features[0].double().numpy())
+        return Generated(poses, np.full(n, -1, np.int64), out.coefficients[0].double().numpy())
 
 
 def _run_dir(dataset: Dataset, params: Mapping[str, Any]) -> Path:

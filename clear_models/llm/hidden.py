@@ -73,7 +73,8 @@ def extract_hidden(model, tokenizer, texts: Sequence[str], layers: Sequence[int]
                 for row, c in enumerate(chunk):
                     batch[row, :len(c)] = torch.tensor(c, dtype=torch.long)
                     attention[row, :len(c)] = 1
-                out = model(input_ids=batch, attention_mask=attention, output_hidden_states=True, use_cache=False)
+                out = model(input_ids=batch, attention_mask=attention, output_hidden_states=True, use_cache=False,
+                            logits_to_keep=1)  # the LM head on one position: the states are all we read
                 stacked = torch.stack([out.hidden_states[i] for i in index], dim=1).float()  # (B, L, T, D)
                 for row, c in enumerate(chunk):
                     n, r = len(c), start + row

@@ -42,6 +42,19 @@ def encode_example(tokenizer, prompt: str, question: str, answer: str, max_lengt
     unless it alone is longer, then its end is cut)."""
     prefix = tokenizer(chat_prefix(prompt, question, system), add_special_tokens=False)["input_ids"]
     completion = tokenizer(chat_completion(answer), add_special_tokens=False)["input_ids"]
+    return _example(prefix, completion, max_length)
+
+
+def encode_examples(tokenizer, prompts: Sequence[str], questions: Sequence[str], answers: Sequence[str],
+                    max_length: int = 1024, system: str | None = SYSTEM) -> list[Example]:
+    """:func:`encode_example` of many pairs, tokenised in two batched calls (the same ids, much faster)."""
+    prefixes = tokenizer([chat_prefix(p, q, system) for p, q in zip(prompts, questions)], add_special_tokens=False)
+    completions = tokenizer([chat_completion(a) for a in answers], add_special_tokens=False)
+    return [_example(prefix, completion, max_length)
+            for prefix, completion in zip(prefixes["input_ids"], completions["input_ids"])]
+
+
+def _example(prefix: list[int], completion: list[int], max_length: int) -> Example:
     completion = completion[:max_length]
     keep = max(max_length - len(completion), 0)
     truncated = len(prefix) > keep

@@ -124,3 +124,23 @@ class QueryPool(nn.Module):
         pooled, _ = self.attention(q, memory, memory, key_padding_mask=None if mask is None else ~mask, need_weights=False)
         pooled = pooled + q
         return pooled + self.mlp(self.norm(pooled))
+
+
+class CrossAttentionStack(nn.Module):
+    """Query tokens reading a memory through a pre-norm ``nn.TransformerDecoder`` (self-attention among the
+    queries, cross-attention to the memory, MLP): the scheduler's learned queries over H_LLM, the scorer's
+    candidates over H_LLM or the visual features. Both sides are projected to ``dim`` first."""
+
+    def __init__(self, query_dim: int, memory_dim: int, dim: int, heads: int, depth: int):
+        super().__init__()
+        self.query = nn.Linear(query_dim, dim)
+        self.memory = nn.Sequential(nn.LayerNorm(memory_dim), nn.Linear(memory_dim, dim))
+        layer = nn.TransformerDecoderLayer(dim, heads, 4 * dim, dropout=0.0, batch_first=True, norm_first=True)
+        self.decoder = nn.TransformerDecoder(layer, depth)
+        self.norm = nn.LayerNorm(dim)
+
+    def forward(self, queries: torch.Tensor, memory: torch.Tensor, memory_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """queries (B, Q, query_dim), memory (B, M, memory_dim), memory_mask (B, M) True = valid → (B, Q, dim)."""
+        pad = None if memory_mask is None else ~memory_mask
+        out = self.decoder(self.query(queries), self.memory(memory), memory_key_padding_mask=pad)
+        return self.norm(out)

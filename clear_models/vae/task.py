@@ -68,9 +68,3 @@ class VaeTask:
         export_model(run_dir, self.model, config)
         export_model(run_dir, self.model.encoder, {**config, "model": "vae_encoder"}, name="encoder")
 
-
-def confusion(truth: np.ndarray, predicted: np.ndarray, classes: int) -> np.ndarray:
-    """(classes, classes) counts, rows = truth."""
-    out = np.zeros((classes, classes), np.int64)
-    np.add.at(out, (truth, predicted), 1)
-    return out

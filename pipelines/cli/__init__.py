@@ -13,10 +13,10 @@ import sys
 
 from clear_data import __version__
 from clear_data.errors import ClearDataError, JobInterrupted
-from pipelines.cli import data, labels, models, qa
+from pipelines.cli import data, evaluate, labels, models, planner, qa
 from pipelines.cli.common import Help
 
-SUBCOMMANDS = data.COMMANDS + models.COMMANDS + qa.COMMANDS + labels.COMMANDS  # each module's COMMANDS: functions adding one subparser each, in help order
+SUBCOMMANDS = data.COMMANDS + models.COMMANDS + qa.COMMANDS + labels.COMMANDS + planner.COMMANDS + evaluate.COMMANDS  # each module's COMMANDS: functions adding one subparser each, in help order
 
 
 def build_parser() -> argparse.ArgumentParser:

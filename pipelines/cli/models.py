@@ -1,4 +1,4 @@
-"""The model commands: features (and, as they land, train, plan, evaluate, report)."""
+"""The model commands: features, train, llm-features (and, as they land, plan, evaluate, report)."""
 
 from __future__ import annotations
 
@@ -52,7 +52,11 @@ def _add_train(sub):
     p.add_argument("model", choices=sorted(MODELS), help="the network")
     dataset_arg(p)
     p.add_argument("--name", dest="run", default="default", help="run name, a folder under models/<model>/ (not --run: torchrun would take it)")
-    p.add_argument("--preset", default=None, help="model size preset (see the model's config.py)")
+    start = p.add_mutually_exclusive_group()
+    start.add_argument("--preset", default=None, help="model size preset (see the model's config.py)")
+    start.add_argument("--base", type=Path, default=None, metavar="DIR",
+                       help="llm: a local Qwen 3.5 checkpoint directory to fine-tune (its tokenizer too); nothing is "
+                            "downloaded")
     p.add_argument("--config", type=Path, default=None, help="a TOML layered over pipelines/configs/train_<model>.toml")
     p.add_argument("--epochs", type=int, default=None, help="epochs (default: from the config)")
     p.add_argument("--batch-size", type=int, default=None, help="batch size per process (default: from the config)")
@@ -66,7 +70,11 @@ def _add_train(sub):
 def _train(args) -> int:
     from pipelines.train import TrainJob, load_settings, run
 
-    overrides = {"model": {"preset": args.preset},
+    if args.base is not None and args.model != "llm":
+        from clear_data.errors import ConfigError
+
+        raise ConfigError(f"--base is for `train llm`, not {args.model}")
+    overrides = {"model": {"preset": args.preset, "base": str(args.base.resolve()) if args.base is not None else None},
                  "train": {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
                            "max_steps": args.max_steps}}
     settings = load_settings(args.model, args.config, overrides)
@@ -76,4 +84,37 @@ def _train(args) -> int:
     return 0
 
 
-COMMANDS = (_add_features, _add_train)
+def _layers(text: str) -> tuple[int, ...]:
+    try:
+        layers = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated layer indices (e.g. -1 or -1,12), got {text!r}") from None
+    return layers
+
+
+def _add_llm_features(sub):
+    p = parser(sub, "llm-features", "hidden states of the fine-tuned LLM per scene prompt → table llm_features",
+               description="Hidden states H_LLM of the fine-tuned LLM per scene → table llm_features: the scene prompt of "
+                           "the qa table (no question, no answer), as the checkpoint was trained to read it, the chosen\n"
+                           "layers at the last K tokens, float16, with the model hash. A new checkpoint redoes every shard.")
+    dataset_arg(p)
+    p.add_argument("--checkpoint", type=Path, required=True, metavar="DIR",
+                   help="a `train llm` run directory (DATASET/models/llm/<run>), or any local Qwen 3.5 checkpoint")
+    p.add_argument("--layers", type=_layers, default=(-1,), metavar="I[,J…]",
+                   help="hidden_states indices: 0 = embeddings, -1 = last layer (after the final norm)")
+    p.add_argument("--last-k", type=int, default=8, help="keep the last K prompt tokens")
+    p.add_argument("--batch-size", type=int, default=8, help="prompts per forward pass")
+    p.add_argument("--max-length", type=int, default=1024, help="prompt tokens kept (cut from the front)")
+    p.set_defaults(func=_llm_features)
+
+
+def _llm_features(args) -> int:
+    from pipelines.llm_features import LlmFeaturesConfig, run
+
+    summary = run(LlmFeaturesConfig(args.dataset, args.checkpoint, args.layers, args.last_k, args.batch_size,
+                                    args.max_length))
+    print(summary.render())
+    return summary.exit_code
+
+
+COMMANDS = (_add_features, _add_train, _add_llm_features)

@@ -1,0 +1,92 @@
+"""The QA corpus the LLM trains on: ``qa`` rows split into training and held-out scenes.
+
+Scenes are held out by a hash of their token (:func:`clear_data.tables.splits.heldout_mask`, the
+fraction the other models use, so the LLM's held-out scenes are theirs too); every QA row of a
+scene goes where its scene goes. Generated rows train and evaluate; imported ReCogDrive turns
+(no grounded value) train only, when asked. Each row's prompt is the stored scene prompt seen
+through a :class:`~clear_data.qa.prompt.PromptView`. Rows are in ``qa_id`` order: the same table
+gives the same corpus.
+
+The majority-answer baseline of a question type is its most frequent ``answer_value`` among the
+*training* rows (ties: the smaller value), the answer a model that ignores the scene would give.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import pyarrow.compute as pc
+
+from clear_data.errors import NoDataError
+from clear_data.qa import QA_TYPES, scene_prompts
+from clear_data.qa.prompt import PromptView, view_prompt
+from clear_data.qa.table import GENERATED, TABLE
+from clear_data.tables import Dataset
+from clear_data.tables.splits import heldout_mask
+
+_COLUMNS = ["qa_id", "scene_token", "source", "qa_type", "prompt", "question", "answer", "answer_value"]
+
+
+@dataclass(frozen=True)
+class QaItem:
+    qa_id: str
+    scene_token: str
+    qa_type: str  # a QA_TYPES entry, or "imported"
+    prompt: str  # as the view shows it
+    question: str
+    answer: str
+    answer_value: str | None  # grounded value (None for imported turns)
+
+
+@dataclass(frozen=True)
+class QaCorpus:
+    train: tuple[QaItem, ...]
+    heldout: tuple[QaItem, ...]  # generated rows of the held-out scenes
+    majority: dict[str, str]  # question type → majority answer_value of the training rows
+    train_scenes: int
+    heldout_scenes: int
+
+    def counts(self) -> dict[str, int]:
+        return {"train_rows": len(self.train), "heldout_rows": len(self.heldout), "train_scenes": self.train_scenes,
+                "heldout_scenes": self.heldout_scenes}
+
+
+def majority_answers(items) -> dict[str, str]:
+    counts: dict[str, Counter] = {}
+    for item in items:
+        if item.answer_value is not None:
+            counts.setdefault(item.qa_type, Counter())[item.answer_value] += 1
+    return {t: min(c.items(), key=lambda kv: (-kv[1], kv[0]))[0] for t, c in sorted(counts.items())}
+
+
+def load_qa_corpus(dataset: Dataset, view: PromptView = PromptView(), heldout_fraction: float = 0.1,
+                   imported: bool = True, max_train_scenes: int = 0) -> QaCorpus:
+    """The corpus (see the module docstring); ``max_train_scenes`` > 0 keeps only the first that many training
+    scenes (token order) — a quick run's knob, the held-out scenes stay whole."""
+    scene_prompts(dataset)  # refuses a missing table or another prompt layout, with the command to run
+    table = dataset.read(TABLE, columns=_COLUMNS)
+    if not imported:
+        table = table.filter(pc.equal(table.column("source"), GENERATED))
+    rows = sorted(table.to_pylist(), key=lambda r: r["qa_id"])
+    tokens = sorted({r["scene_token"] for r in rows})
+    held = dict(zip(tokens, heldout_mask(tokens, heldout_fraction).tolist()))
+    train_tokens = [t for t in tokens if not held[t]]
+    keep = set(train_tokens[:max_train_scenes] if max_train_scenes > 0 else train_tokens)
+    views: dict[str, str] = {}
+    train, heldout = [], []
+    for r in rows:
+        prompt = views.get(r["prompt"])
+        if prompt is None:
+            prompt = views[r["prompt"]] = view_prompt(r["prompt"], view)
+        item = QaItem(r["qa_id"], r["scene_token"], r["qa_type"], prompt, r["question"], r["answer"], r["answer_value"])
+        if r["scene_token"] in keep:
+            train.append(item)
+        elif r["source"] == GENERATED and r["qa_type"] in QA_TYPES:
+            heldout.append(item)
+    held_scenes = sum(held.values())
+    if not train or not heldout:
+        raise NoDataError(f"{dataset.root}: {len(train)} training and {len(heldout)} held-out QA rows "
+                          f"({len(tokens) - held_scenes} / {held_scenes} scenes, held-out fraction {heldout_fraction}); "
+                          "need both")
+    return QaCorpus(tuple(train), tuple(heldout), majority_answers(train), len(keep), held_scenes)

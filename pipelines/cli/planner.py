@@ -1,0 +1,39 @@
+"""The planner commands: plan (a submission from the trained networks) and report (the ablation table)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pipelines.cli.common import dataset_arg, parser
+
+
+def _add_plan(sub):
+    p = parser(sub, "plan", "the CLEAR planner per scene → a submission (token → 8 poses) + plan and latency tables",
+               description="features → H_LLM → scheduler (α, N) → decoder → scorer → one trajectory per scene. "
+                           "--alpha/--n fix the scheme (no scheduler); --scorer picks the scorer run (a visual one gives "
+                           "ablation row a). Writes FILE, FILE.plan.parquet and FILE.latency.parquet.")
+    dataset_arg(p)
+    p.add_argument("--out", type=Path, required=True, metavar="FILE", help="the submission parquet (schema submission)")
+    p.add_argument("--split", default=None, help="only this split's scenes")
+    p.add_argument("--heldout", type=float, default=None, metavar="FRACTION",
+                   help="only the scenes the training jobs hold out at this fraction (token hash), e.g. 0.1")
+    p.add_argument("--decoder", default="default", help="decoder run (name under models/decoder/ or a directory)")
+    p.add_argument("--scheduler", default="default", help="scheduler run (name or directory)")
+    p.add_argument("--scorer", default="default", help="scorer run (name or directory)")
+    p.add_argument("--alpha", type=float, default=None, help="fixed α (with --n): no scheduler")
+    p.add_argument("--n", type=int, default=None, help="fixed N (with --alpha)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the decoder's noise per scene")
+    p.add_argument("--batch-size", type=int, default=64, help="scenes per forward pass")
+    p.set_defaults(func=_plan)
+
+
+def _plan(args) -> int:
+    from pipelines.plan import PlanConfig, run
+
+    summary = run(PlanConfig(args.dataset, args.out, args.split, args.heldout, args.decoder, args.scheduler, args.scorer,
+                             args.alpha, args.n, args.seed, args.batch_size))
+    print(summary.render())
+    return 0
+
+
+COMMANDS = (_add_plan,)

@@ -1,0 +1,194 @@
+"""``clear-data plan``: the CLEAR planner over a dataset's scenes → a submission + what it chose + latency.
+
+Per scene: features and H_LLM (from their tables) → scheduler (α, N) → decoder → scorer → one
+trajectory. ``--alpha/--n`` replace the scheduler by a fixed scheme and ``--scorer`` picks the
+scorer run (one trained on the visual features gives ablation row (a)), so every row of the
+paper's ablation is a run of this command. Writes, atomically and validated:
+
+* ``--out FILE`` — the submission (schema ``submission``: scene_token, poses), read by ``clear-data evaluate``;
+* ``FILE`` with suffix ``.plan.parquet`` — scheme, chosen candidate and score per scene (schema ``plan``);
+* ``FILE`` with suffix ``.latency.parquet`` — seconds per stage (schema ``plan_latency``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import torch
+from tqdm import tqdm
+
+from clear_data.errors import ConfigError, NoDataError
+from clear_data.navsim.stage import log_shards
+from clear_data.pools.inputs import read_planner_scenes
+from clear_data.tables import Dataset, load_schema, write_parquet
+from clear_data.tables.codecs import nested
+from clear_data.tables.splits import heldout_mask
+from clear_models.data.memory import SceneMemory, scene_memory
+from clear_models.decoder.generator import SPEC as DECODER
+from clear_models.planner import STAGES, ClearPlanner, Plan
+from clear_models.scheduler.config import SchedulerConfig
+from clear_models.scheduler.model import AdaptiveScheduler
+from clear_models.scorer.config import ScorerConfig
+from clear_models.scorer.model import CrossAttentionScorer
+from clear_models.train.checkpoint import load_exported, read_exported
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    dataset: Path
+    out: Path
+    split: str | None = None  # only this split's scenes
+    heldout: float | None = None  # only the scenes the training jobs held out at this fraction (token hash)
+    decoder: str = "default"  # run names under DATASET/models/<model>/, or run directories
+    scheduler: str = "default"
+    scorer: str = "default"
+    alpha: float | None = None  # fixed scheme (both or neither): no scheduler
+    n: int | None = None
+    seed: int = 0
+    batch_size: int = 64
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if (self.alpha is None) != (self.n is None):
+            raise ConfigError("plan: give both --alpha and --n (a fixed scheme) or neither (the scheduler chooses)")
+        if self.alpha is not None and (not 0 <= self.alpha <= 1 or self.n < 1):
+            raise ConfigError(f"plan: need 0 <= --alpha <= 1 and --n >= 1, got {self.alpha}, {self.n}")
+
+
+@dataclass(frozen=True)
+class PlanSummary:
+    out: Path
+    scenes: int
+    latency: dict[str, float]  # ms per scene by stage
+    mean_n: float
+    scorer_memory: str
+    scheduler: str
+
+    def render(self) -> str:
+        stages = ", ".join(f"{k} {v:.2f}" for k, v in self.latency.items())
+        return (f"plan: {self.scenes} scenes → {self.out} (scheduler {self.scheduler}, scorer reads {self.scorer_memory}, "
+                f"mean N {self.mean_n:.1f})\n  ms per scene: {stages}")
+
+
+def run_dir(dataset: Dataset, model: str, name: str) -> Path:
+    path = Path(name)
+    return path if (path / "model.json").is_file() else dataset.root / "models" / model / name
+
+
+def _scheduler(dataset: Dataset, name: str) -> tuple[AdaptiveScheduler, dict]:
+    folder = run_dir(dataset, "scheduler", name)
+    meta = read_exported(folder)
+    model = AdaptiveScheduler(SchedulerConfig(**meta["config"]), meta["memory_dim"], len(meta["schemes"]["n"]))
+    return load_exported(model, folder).eval(), meta
+
+
+def _scorer(dataset: Dataset, name: str) -> tuple[CrossAttentionScorer, dict]:
+    folder = run_dir(dataset, "scorer", name)
+    meta = read_exported(folder)
+    model = CrossAttentionScorer(ScorerConfig(**meta["config"]), meta["candidate_dim"], meta["memory_dim"])
+    return load_exported(model, folder).eval(), meta
+
+
+def _memory(dataset: Dataset, source: str, tokens: list[str]) -> SceneMemory:
+    """The memory a network was trained on (its export's ``memory``: llm:<hash> | visual:<encoder>)."""
+    kind, _, what = source.partition(":")
+    memory = scene_memory(dataset, kind, tokens, what if kind == "visual" else "bev")
+    if memory.source != source:
+        raise ConfigError(f"{dataset.root}: a network was trained on {source} but the dataset has {memory.source}; "
+                          "rerun `clear-data llm-features` with its LLM or retrain it")
+    return memory
+
+
+def select_tokens(dataset: Dataset, split: str | None, heldout: float | None) -> dict[str, list[str]]:
+    """log → its scene tokens to plan (sorted)."""
+    table = dataset.read("scenes", columns=["scene_token", "log_name", "split"])
+    tokens = table.column("scene_token").to_pylist()
+    keep = np.ones(len(tokens), bool)
+    if split is not None:
+        keep &= np.array([s == split for s in table.column("split").to_pylist()])
+    if heldout is not None:
+        keep &= heldout_mask(tokens, heldout)
+    out: dict[str, list[str]] = {}
+    for token, log, k in zip(tokens, table.column("log_name").to_pylist(), keep):
+        if k:
+            out.setdefault(log, []).append(token)
+    if not out:
+        raise NoDataError(f"{dataset.root}: no scenes to plan (split {split}, held-out fraction {heldout})")
+    return {log: sorted(t) for log, t in sorted(out.items())}
+
+
+def run(config: PlanConfig) -> PlanSummary:
+    dataset = Dataset(config.dataset)
+    start_all = time.perf_counter()
+    decoder = DECODER.build(dataset, {"checkpoint": str(run_dir(dataset, "decoder", config.decoder))})
+    scorer, scorer_meta = _scorer(dataset, config.scorer)
+    if config.alpha is None:
+        scheduler, meta = _scheduler(dataset, config.scheduler)
+        schemes = list(zip(meta["schemes"]["alpha"], meta["schemes"]["n"]))
+        planner = ClearPlanner(decoder, scorer, scheduler, schemes, seed=config.seed)
+        scheduler_source, scheduler_name = meta["memory"], str(run_dir(dataset, "scheduler", config.scheduler))
+    else:
+        planner = ClearPlanner(decoder, scorer, None, fixed=(config.alpha, config.n), seed=config.seed)
+        scheduler_source, scheduler_name = None, f"fixed α = {config.alpha}, N = {config.n}"
+    logs = select_tokens(dataset, config.split, config.heldout)
+    splits = {log: s for log, (s, _) in log_shards(dataset).items()}
+    plans: list[Plan] = []
+    read_seconds = 0.0
+    bar = tqdm(total=sum(map(len, logs.values())), desc="plan", unit="scene", disable=not config.progress)
+    for log, tokens in logs.items():
+        start = time.perf_counter()
+        scenes_of_log = read_planner_scenes(dataset, splits[log], log, decoder.encoder)
+        scenes = [scenes_of_log[t] for t in tokens]
+        scorer_memory = _memory(dataset, scorer_meta["memory"], tokens)
+        scheduler_memory = _memory(dataset, scheduler_source, tokens) if scheduler_source else None
+        read_seconds += time.perf_counter() - start
+        for i in range(0, len(scenes), config.batch_size):
+            part = slice(i, i + config.batch_size)
+            plans += planner.plan(scenes[part], scheduler_memory.take(np.arange(len(tokens))[part]) if scheduler_memory
+                                  else None, scorer_memory.take(np.arange(len(tokens))[part]))
+            bar.update(len(scenes[part]))
+    bar.close()
+    total = time.perf_counter() - start_all
+    seconds = {"read_inputs": read_seconds, **planner.seconds, "total": total}
+    write_outputs(config.out, plans, seconds, config.batch_size)
+    return PlanSummary(Path(config.out), len(plans), {k: 1000 * v / len(plans) for k, v in seconds.items()},
+                       float(np.mean([p.n for p in plans])), scorer_meta["memory"], scheduler_name)
+
+
+def write_outputs(out: Path, plans: list[Plan], seconds: dict[str, float], batch_size: int) -> None:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tokens = pa.array([p.scene_token for p in plans], pa.string())
+    submission = pa.table({"scene_token": tokens, "poses": nested(np.stack([p.poses for p in plans]), pa.float64())})
+    plan = pa.table({"scene_token": tokens, "alpha": pa.array([p.alpha for p in plans], pa.float64()),
+                     "n": pa.array([p.n for p in plans], pa.int64()),
+                     "scheme_id": pa.array([p.scheme_id for p in plans], pa.int64()),
+                     "chosen": pa.array([p.chosen for p in plans], pa.int64()),
+                     "score": pa.array([p.score for p in plans], pa.float64())})
+    stages = ["read_inputs", *STAGES, "total"]
+    latency = pa.table({"stage": pa.array(stages), "scenes": pa.array([len(plans)] * len(stages), pa.int64()),
+                        "seconds": pa.array([seconds[s] for s in stages], pa.float64()),
+                        "ms_per_scene": pa.array([1000 * seconds[s] / len(plans) for s in stages], pa.float64()),
+                        "batch_size": pa.array([batch_size] * len(stages), pa.int64()),
+                        "threads": pa.array([torch.get_num_threads()] * len(stages), pa.int64()),
+                        "device": pa.array(["cpu"] * len(stages))})
+    for name, table, path in (("plan", plan, sidecar(out, "plan")), ("plan_latency", latency, sidecar(out, "latency")),
+                              ("submission", submission, out)):  # the submission last: its presence means complete
+        write_parquet(load_schema(name).conform(table, str(path)), path)
+
+
+def sidecar(out: Path, kind: str) -> Path:
+    return Path(out).with_suffix(f".{kind}.parquet")
+
+
+def read_plan(out: Path) -> dict:
+    """The plan and latency tables of a submission, as python rows (the report reads them)."""
+    import pyarrow.parquet as pq
+
+    return {"plan": pq.read_table(sidecar(out, "plan")).to_pylist(),
+            "latency": {r["stage"]: r for r in pq.read_table(sidecar(out, "latency")).to_pylist()}}
+

@@ -1,0 +1,247 @@
+"""Fine-tuning the cognition LLM and its hidden-state table, on the test world with a tiny Qwen 3.5:
+the prompt view, length-bucketed batches that resume at the exact batch, the task's answer-only
+loss (equal to transformers' own), the loss falling, batched greedy decoding equal to one prompt at
+a time, the `train llm` job end to end (held-out figures, export loadable by load_base, resume
+bit-identical), and `llm-features`: a schema-valid row for every scene, (L, K, D) as asked,
+byte-identical on rerun, redone for a new checkpoint, streamed by the loader."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from clear_data.errors import SchemaError  # noqa: E402
+from clear_data.qa.prompt import HEADER, PromptView, view_prompt  # noqa: E402
+from clear_data.tables import Dataset, load_schema  # noqa: E402
+from clear_models.llm.config import LlmConfig  # noqa: E402
+from clear_models.llm.corpus import load_qa_corpus  # noqa: E402
+from clear_models.llm.evaluate import greedy_answers  # noqa: E402
+from clear_models.llm.model import build_model, load_base, model_hash, save_model  # noqa: E402
+from clear_models.llm.sequences import IGNORE_INDEX, encode_example, encode_examples  # noqa: E402
+from clear_models.llm.task import LlmTask, QaBatches, tokenizer_texts  # noqa: E402
+from clear_models.llm.tokenizer import train_tokenizer  # noqa: E402
+from clear_models.train.distributed import Processes  # noqa: E402
+from pipelines.cli import main as cli  # noqa: E402
+from pipelines.qa import QaJobConfig, read_templates  # noqa: E402
+from pipelines.qa import run as qa_run  # noqa: E402
+
+QUICK = """
+[data]
+max_train_scenes = 6
+[eval]
+per_type = 2
+batch_size = 16
+[train]
+warmup_steps = 2
+log_every = 2
+checkpoint_every = 4
+"""
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def qa_dataset(world_dataset, tmp_path_factory):
+    root = tmp_path_factory.mktemp("llm_train") / "ds"
+    shutil.copytree(world_dataset.root, root)
+    assert qa_run(QaJobConfig(root, progress=False)).exit_code == 0
+    return Dataset(root)
+
+
+@pytest.fixture(scope="module")
+def corpus(qa_dataset):
+    return load_qa_corpus(qa_dataset, PromptView(header=False, objects_behind=False), 0.1, max_train_scenes=6)
+
+
+@pytest.fixture(scope="module")
+def tokenizer(corpus):
+    return train_tokenizer(tokenizer_texts(list(corpus.train), False), 2048)
+
+
+def _config() -> LlmConfig:
+    return LlmConfig(view=PromptView(header=False, objects_behind=False), max_train_scenes=6, eval_per_type=2)
+
+
+def test_prompt_view_keeps_what_the_questions_ask(corpus, qa_dataset):
+    prompts = {r["scene_token"]: r["prompt"] for r in qa_dataset.read("qa", columns=["scene_token", "prompt"]).to_pylist()}
+    full = next(p for p in prompts.values() if "; " in p.split("\n")[-1])
+    assert view_prompt(full, PromptView()) == full
+    short = view_prompt(full, PromptView(header=False, objects_behind=False, max_objects=2))
+    lines = short.split("\n")
+    assert HEADER not in short and lines[:-1] == full.split("\n")[1:-1]
+    kept = lines[-1].split(": ", 1)[1].rstrip(".").split("; ")
+    assert len(kept) <= 2 and all(float(o.split("(")[1].split(",")[0]) >= 0 for o in kept if o != "none")
+    assert all(o in full for o in kept if o != "none")
+    with pytest.raises(SchemaError):
+        view_prompt("not a scene prompt", PromptView(header=False))
+    assert corpus.train_scenes == 6 and {it.scene_token for it in corpus.train}.isdisjoint(it.scene_token for it in corpus.heldout)
+    assert corpus.heldout and all(HEADER not in it.prompt for it in corpus.train)
+
+
+def test_batches_bucket_by_length_and_resume_at_the_exact_batch(corpus, tokenizer):
+    examples = encode_examples(tokenizer, [it.prompt for it in corpus.train], [it.question for it in corpus.train],
+                               [it.answer for it in corpus.train], 512, None)
+    one = corpus.train[5]
+    assert examples[5] == encode_example(tokenizer, one.prompt, one.question, one.answer, 512, None)
+    whole = QaBatches(examples, 4, seed=1, pad_id=0)
+    whole.set_epoch(1)
+    expected = [b["input_ids"].tolist() for b in whole]
+    assert len(expected) == len(whole) == 12 and sorted(i for b in whole.plan() for i in b) == list(range(48))
+    widths = [max(len(examples[i]) for i in b) - min(len(examples[i]) for i in b) for b in whole.plan()]
+    assert max(widths) < 8 + 8  # one bucket, or two neighbouring ones, per batch
+    whole.set_epoch(2)
+    assert [b.tolist() for b in whole.plan()] != [b.tolist() for b in QaBatches(examples, 4, 1, 0).plan()]
+    part = QaBatches(examples, 4, seed=1, pad_id=0)
+    part.set_epoch(1)
+    seen = []
+    for batch in part:
+        seen.append(batch["input_ids"].tolist())
+        part.record(batch)
+        if len(seen) == 5:
+            break
+    resumed = QaBatches(examples, 4, seed=1, pad_id=0)
+    resumed.load_state_dict(part.state_dict())
+    resumed.set_epoch(1)
+    assert seen + [b["input_ids"].tolist() for b in resumed] == expected
+    ranks = [QaBatches(examples, 4, 1, 0, rank=r, world_size=2) for r in (0, 1)]
+    shares = [sorted(i for b in r.plan() for i in b) for r in ranks]
+    assert len(ranks[0]) == len(ranks[1]) == 6 and not set(shares[0]) & set(shares[1])
+
+
+def test_task_loss_is_on_answer_tokens_only_and_falls(corpus, tokenizer):
+    model = build_model("tiny", tokenizer, seed=0)
+    task = LlmTask(model, tokenizer, corpus, read_templates(None), _config(), 0, {"preset": "tiny"})
+    batches = task.batches(Processes(), 4)
+    batch = next(iter(batches))
+    loss, _ = task.loss(model, batch)
+    with torch.no_grad():
+        reference = model(**batch).loss  # transformers' shifted labels, -100 ignored
+        logits = model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"]).logits[:, :-1]
+    labels = batch["labels"][:, 1:]
+    answer = labels != IGNORE_INDEX
+    manual = torch.nn.functional.cross_entropy(logits[answer], labels[answer])
+    assert torch.allclose(loss, reference, atol=1e-5) and torch.allclose(loss, manual, atol=1e-5)
+    assert 0 < int(answer.sum()) < int(batch["attention_mask"].sum()) // 3  # the prompt is most of the tokens
+    changed = {k: v.clone() for k, v in batch.items()}
+    prompt = (batch["labels"] == IGNORE_INDEX) & (batch["attention_mask"] == 1)
+    changed["labels"][prompt] = 5  # labels on prompt tokens would change the loss …
+    assert not torch.allclose(task.loss(model, changed)[0], loss)
+    changed = {k: v.clone() for k, v in batch.items()}
+    changed["input_ids"][0, -1] = 7  # … a pad token's id does not
+    if batch["attention_mask"][0, -1] == 0:
+        assert torch.allclose(task.loss(model, changed)[0], loss, atol=1e-6)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    fixed = [b for _, b in zip(range(2), batches)]
+    losses = []
+    for step in range(10):
+        value, _ = task.loss(model, fixed[step % 2])
+        opt.zero_grad(set_to_none=True)
+        value.backward()
+        opt.step()
+        losses.append(value.item())
+    assert np.mean(losses[-2:]) < np.mean(losses[:2]) - 1.0, losses
+
+
+def test_batched_greedy_decoding_equals_one_prompt_at_a_time(tokenizer):
+    model = build_model("tiny", tokenizer, seed=3).eval()
+    prompts = [tokenizer(t, add_special_tokens=False)["input_ids"] for t in
+               ("<|im_start|>user\nStop or go?<|im_end|>\n<|im_start|>assistant\n",
+                "<|im_start|>user\nIs there a vehicle ahead of you in your path?<|im_end|>\n<|im_start|>assistant\n")]
+    together = greedy_answers(model, tokenizer, prompts, 6, 2, 0, 2)
+    alone = [greedy_answers(model, tokenizer, [p], 6, 1, 0, 2)[0] for p in prompts]
+    assert together == alone and all(together)
+
+
+@pytest.fixture(scope="module")
+def trained(qa_dataset, tmp_path_factory):
+    """A tiny run of the job, stopped after 3 steps and resumed (``default``), and one run straight
+    through (``whole``)."""
+    config = tmp_path_factory.mktemp("llm_config") / "quick.toml"
+    config.write_text(QUICK)
+    base = ["train", "llm", "--dataset", str(qa_dataset.root), "--preset", "tiny", "--epochs", "2", "--batch-size", "8",
+            "--config", str(config)]
+    assert cli(base + ["--max-steps", "3"]) == 0
+    run = qa_dataset.root / "models" / "llm" / "default"
+    assert (run / "checkpoint").is_dir() and not (run / "metrics.json").exists()
+    assert cli(base) == 0
+    assert cli(base + ["--name", "whole"]) == 0
+    return qa_dataset, run, base
+
+
+def test_train_llm_job_reports_exports_and_resumes_bit_identically(trained, capsys):
+    dataset, run, base = trained
+    assert (run / "model.safetensors").read_bytes() == (run.parent / "whole" / "model.safetensors").read_bytes()
+    assert cli(base) == 0 and "already trained" in capsys.readouterr().out
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert set(metrics["per_type"]) == {"scene", "signal", "lead_vehicle", "vru", "influential", "maneuver", "stop_go", "plan"}
+    for t, r in metrics["per_type"].items():
+        assert r["questions"] == 2 and 0 <= r["exact"] <= 1 and 0 <= r["majority"] <= 1 and r["perplexity"] > 1, (t, r)
+        assert metrics["heldout"][f"heldout_exact_{t}"] == r["exact"]
+    assert metrics["corpus"]["train_scenes"] == 6 and metrics["steps"] == 12
+    assert metrics["heldout"]["heldout_ppl"] > 1 and 0 <= metrics["heldout"]["heldout_unparsed"] <= 1
+    for name in ("qa_accuracy.png", "curves.png", "train_log.parquet", "tokenizer/tokenizer.json", "llm.json"):
+        assert (run / name).is_file(), name
+    model, tokenizer = load_base(run)
+    record = json.loads((run / "llm.json").read_text())
+    assert model_hash(model) == record["hash"] == metrics["model"]["hash"]
+    assert record["config"]["view"] == {"header": False, "objects_behind": False, "max_objects": None}
+    assert tokenizer("Go.")["input_ids"] == load_base(run.parent / "whole")[1]("Go.")["input_ids"]
+    assert cli(["sql", "--dataset", str(dataset.root), "SELECT count(*) FROM train_log WHERE model = 'llm'"]) == 0
+
+
+def _features_files(dataset: Dataset) -> dict[str, bytes]:
+    return {str(p.relative_to(dataset.root)): p.read_bytes() for p in dataset.files("llm_features")}
+
+
+def test_llm_features_rows_for_every_scene_deterministic_and_streamed(trained, tmp_path):
+    from clear_models.data.loader import ParquetStream
+    from clear_models.llm.features import read_llm_features
+
+    dataset, run, _ = trained
+    args = ["llm-features", "--dataset", str(dataset.root), "--checkpoint", str(run), "--batch-size", "8"]
+    assert cli(args) == 0
+    table = dataset.read("llm_features")  # footers checked against the schema
+    scenes = dataset.read("scenes", columns=["scene_token"]).column("scene_token").to_pylist()
+    assert sorted(table.column("scene_token").to_pylist()) == sorted(scenes)
+    load_schema("llm_features").check_shapes(table.drop_columns(["split"]), "llm_features")
+    tokens, states, mask = read_llm_features(table)
+    assert states.shape == (len(scenes), 1, 8, 128) and states.dtype == np.float16 and mask.all()
+    row = table.slice(0, 1).to_pylist()[0]
+    record = json.loads((run / "llm.json").read_text())
+    assert row["model_hash"] == record["hash"] and row["prompt"].endswith("<|im_start|>assistant\n")
+    assert "Driving scene." not in row["prompt"] and "system" not in row["prompt"]  # the view the model trained on
+    first = _features_files(dataset)
+    for marker in dataset.markers("llm_features"):
+        dataset.retract("llm_features", marker.shard)
+    assert not dataset.has_table("llm_features")
+    assert cli(args) == 0
+    assert _features_files(dataset) == first  # the same checkpoint and settings: the same bytes
+    stream = ParquetStream.from_table(dataset, "llm_features", columns=["scene_token", "states", "mask"], seed=0)
+    rows = list(stream)
+    assert len(rows) == len(scenes) and rows[0]["states"].shape == (1, 8, 128) and rows[0]["mask"].shape == (8,)
+
+    assert cli(args + ["--layers", "-1,0", "--last-k", "4"]) == 0  # other settings redo every shard
+    _, states, mask = read_llm_features(dataset.read("llm_features"))
+    assert states.shape == (len(scenes), 2, 4, 128) and mask.shape == (len(scenes), 4)
+    model, tokenizer = load_base(run)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.01)
+    save_model(model, tokenizer, tmp_path / "other")
+    shutil.copy(run / "llm.json", tmp_path / "other" / "llm.json")
+    assert cli(["llm-features", "--dataset", str(dataset.root), "--checkpoint", str(tmp_path / "other")]) == 0
+    hashes = set(dataset.read("llm_features", columns=["model_hash"]).column("model_hash").to_pylist())
+    assert hashes == {model_hash(model)} != {record["hash"]}  # a new checkpoint redoes every shard
+    markers = dataset.markers("llm_features")
+    assert markers and all(m.inputs["checkpoint"] == model_hash(model) for m in markers)

@@ -1,0 +1,92 @@
+"""Scheduler and scorer objectives on hand-made numbers; the scheduler, scorer and planner end to end on the
+test world (decoder pools → train scheduler and scorer → plan → submission, plan and latency tables)."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from clear_data.tables import load_schema
+from clear_models.scheduler.config import SchedulerConfig
+from clear_models.scheduler.model import scheduler_loss
+from clear_models.scorer.config import ScorerConfig
+from clear_models.scorer.model import rank_loss, scorer_loss
+from pipelines.cli import main as cli
+
+
+def test_hinge_counts_only_pairs_beyond_the_margin():
+    pdms = torch.tensor([[0.9, 0.5, 0.52, 0.9]])
+    scores = torch.tensor([[0.0, 0.2, -0.1, 0.5]])
+    # pairs with y_i − y_j > 0.05: (0,1), (0,2), (3,1), (3,2); (1,2), (2,1) are within the margin, (0,3) tie
+    hinges = [max(0, 0.05 - (scores[0, i] - scores[0, j]).item()) for i, j in ((0, 1), (0, 2), (3, 1), (3, 2))]
+    assert torch.isclose(rank_loss(scores, pdms, 0.05), torch.tensor(sum(hinges) / 4))
+    assert rank_loss(torch.tensor([[1.0, 0.0]]), torch.tensor([[0.9, 0.1]]), 0.05) == 0  # ordered beyond the margin
+    assert rank_loss(scores, torch.full((1, 4), 0.7), 0.05) == 0  # no pair: 0, not NaN
+    loss, terms = scorer_loss(scores, pdms, ScorerConfig(rank_weight=2.0, mse_weight=0.5))
+    assert torch.isclose(loss, 2.0 * torch.tensor(terms["rank"]) + 0.5 * (scores - pdms).square().mean())
+
+
+def test_scheduler_targets_hard_soft_and_values():
+    logits = torch.tensor([[2.0, 0.0, -1.0]])
+    values = torch.tensor([[0.80, 0.82, 0.10]])
+    k_opt = torch.tensor([1])
+    hard, _ = scheduler_loss(logits, torch.zeros(1, 3), k_opt, values, SchedulerConfig())
+    assert torch.isclose(hard, torch.nn.functional.cross_entropy(logits, k_opt))
+    soft, _ = scheduler_loss(logits, torch.zeros(1, 3), k_opt, values, SchedulerConfig(target="soft", temperature=0.02))
+    target = torch.softmax(values / 0.02, dim=-1)
+    assert torch.isclose(soft, -(target * torch.log_softmax(logits, -1)).sum())
+    assert target[0, 0] > 0.2 and target[0, 2] < 1e-6  # a near-tie shares the mass; a bad scheme gets none
+    both, terms = scheduler_loss(logits, values, k_opt, values, SchedulerConfig(value_weight=1.0))
+    assert terms["value_mse"] == 0 and torch.isclose(both, hard)
+    with pytest.raises(Exception):
+        SchedulerConfig(decision="values")  # the value head must be trained to decide by it
+
+
+@pytest.fixture(scope="module")
+def planned(model_dataset, tmp_path_factory):
+    root = tmp_path_factory.mktemp("planner") / "ds"
+    shutil.copytree(model_dataset.root, root)
+    grid = root / "grid.toml"
+    grid.write_text("[grid]\nalphas = [0.0, 0.5, 1.0]\nsizes = [4, 8]\n")
+    assert cli(["pools", "--dataset", str(root), "--generator", "clear-decoder", "--config", str(grid)]) == 0
+    visual = root / "visual.toml"
+    visual.write_text('[data]\nmemory = "visual"\nn = 8\n')
+    tiny = ["--dataset", str(root), "--preset", "tiny", "--epochs", "2", "--config", str(visual)]
+    assert cli(["train", "scheduler", *tiny, "--batch-size", "16"]) == 0
+    assert cli(["train", "scorer", *tiny, "--batch-size", "8"]) == 0
+    out = root / "plans"
+    assert cli(["plan", "--dataset", str(root), "--out", str(out / "adaptive.parquet")]) == 0
+    assert cli(["plan", "--dataset", str(root), "--out", str(out / "fixed.parquet"), "--alpha", "0.5", "--n", "8",
+                "--heldout", "0.1"]) == 0
+    return root
+
+
+def test_planner_writes_a_submission_per_scene_with_plan_and_latency(planned):
+    from clear_data.tables import Dataset
+
+    scenes = Dataset(planned).read("scenes", columns=["scene_token"]).num_rows
+    sub = pq.read_table(planned / "plans" / "adaptive.parquet")
+    load_schema("submission").conform(sub, "adaptive")
+    assert sub.num_rows == scenes and len(set(sub.column("scene_token").to_pylist())) == scenes
+    poses = np.asarray(sub.column("poses").to_pylist(), dtype=float)
+    assert poses.shape == (scenes, 8, 3) and np.isfinite(poses).all()
+    plan = pq.read_table(planned / "plans" / "adaptive.plan.parquet").to_pandas()
+    assert set(plan["n"]) <= {4, 8} and (plan["scheme_id"] >= 0).all() and (plan["chosen"] < plan["n"]).all()
+    latency = pq.read_table(planned / "plans" / "adaptive.latency.parquet").to_pandas().set_index("stage")
+    assert {"read_inputs", "scheduler", "decoder", "scorer", "total"} <= set(latency.index)
+    assert (latency["seconds"] >= 0).all() and latency.loc["total", "seconds"] >= latency.loc["decoder", "seconds"]
+    fixed = pq.read_table(planned / "plans" / "fixed.plan.parquet").to_pandas()
+    assert 0 < len(fixed) < scenes and set(fixed["n"]) == {8} and set(fixed["alpha"]) == {0.5}
+    assert (fixed["scheme_id"] == -1).all()
+
+
+def test_planner_is_deterministic(planned, tmp_path):
+    again = tmp_path / "again.parquet"
+    assert cli(["plan", "--dataset", str(planned), "--out", str(again)]) == 0
+    a = pq.read_table(planned / "plans" / "adaptive.parquet")
+    assert a.equals(pq.read_table(again))
+    assert (planned / "models" / "scheduler" / "default" / "k_opt_confusion.png").is_file()
