@@ -1,4 +1,11 @@
-"""The demo: synthesize a small NAVSIM-format world and run every stage on it, then summarise."""
+"""The demo: synthesize a small NAVSIM-format world and run the whole pipeline on it, data and models.
+
+synth (with camera images) → ingest → metric caches → vocabulary → positives → PCA → features (bev)
+→ train vae → train decoder → pools (clear-decoder) → qa → train llm → llm-features → train
+scheduler → train scorer (LLM, and visual for ablation row a) → plan → evaluate → report.
+Every stage is the real job with small settings (``DemoConfig``); the printout ends with where the
+report, the figures and the tables are. About 10 minutes on 2 CPU cores.
+"""
 
 from __future__ import annotations
 
@@ -6,13 +13,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-import pyarrow as pa
-
-from clear_data.pdm.versions import PDMS
-from clear_data.tables import Dataset, write_parquet
-from clear_data.tables.codecs import nested
-from clear_data.tables.sql import query
+from clear_data.pdm.versions import metric_version
+from clear_data.pools.schemes import SchemeGrid
+from clear_data.tables import Dataset
 
 EXAMPLE_SQL = """
 SELECT maneuver, count(*) AS scenes, round(avg(list_extract(ego_velocity, 1)), 2) AS mean_speed_mps
@@ -29,69 +32,96 @@ class DemoConfig:
     vocabulary_size: int = 32  # the demo world has ~100 distinct expert futures
     max_positives: int = 8
     pca_variance: float = 0.999  # finer than the stage's 99.5% default: α = 1 candidates land within ~0.1 m of the expert
+    image_size: tuple[int, int] = (640, 360)  # the renderer's cost is per pixel; NAVSIM's 1920×1080 is a flag away
+    quick: bool = False  # one epoch per network, no images, N ∈ {16, 64}, 8 LLM training scenes: every stage runs,
+    # nothing is learned (the test)
+    progress: bool = True
 
 
-def constant_velocity(speed: np.ndarray) -> np.ndarray:
-    """NAVSIM's ConstantVelocityAgent: straight ahead at the current speed.  (S,) → (S, 8, 3)"""
-    t = 0.5 * np.arange(1, 9)
-    poses = np.zeros((len(speed), 8, 3))
-    poses[:, :, 0] = speed[:, None] * t
-    return poses
+DEMO_EPOCHS = {"vae": 30, "decoder": 40, "llm": 1, "scheduler": 30, "scorer": 8}
+DEMO_PRESETS = {"vae": "small", "decoder": "small", "llm": "tiny", "scheduler": "tiny", "scorer": "tiny"}
+DEMO_BATCH = {"vae": 128, "decoder": 16, "llm": 16, "scheduler": 16, "scorer": 8}
 
 
-def baseline_candidates(dataset: Dataset, path: Path) -> pa.Table:
-    """Expert (id 0) and constant-velocity (id 1) trajectory of every scene, in the `score` input format."""
-    scenes = dataset.read("scenes", columns=["scene_token", "future_poses", "ego_velocity"]).to_pylist()
-    tokens = [s["scene_token"] for s in scenes]
-    expert = np.array([s["future_poses"] for s in scenes], dtype=np.float64)
-    speed = np.array([np.hypot(*s["ego_velocity"]) for s in scenes], dtype=np.float64)
-    poses = np.concatenate([expert, constant_velocity(speed)])
-    table = pa.table({"scene_token": pa.array(tokens * 2, pa.string()),
-                      "candidate_id": pa.array([0] * len(tokens) + [1] * len(tokens), pa.int64()),
-                      "poses": nested(poses, pa.float64())})
-    write_parquet(table, path)
-    return table
+def _train(dataset: Path, model: str, config: DemoConfig, name: str = "default", **sections) -> None:
+    from pipelines.train import TrainJob, load_settings, run
+
+    epochs = 1 if config.quick else DEMO_EPOCHS[model]
+    overrides = {"model": {"preset": DEMO_PRESETS[model]},
+                 "train": {"epochs": epochs, "batch_size": DEMO_BATCH[model], "eval_every_epochs": max(epochs // 5, 1)},
+                 **sections}
+    summary = run(TrainJob(dataset, model, name, load_settings(model, None, overrides), progress=config.progress))
+    print(summary.render())
 
 
 def run(config: DemoConfig) -> int:
     import polars as pl
 
-    from pipelines import ingest, metric_cache, pca, pools, positives, score, synth, vocabulary
+    from clear_data.tables.sql import query
+    from pipelines import (
+        evaluate,
+        features,
+        ingest,
+        llm_features,
+        metric_cache,
+        pca,
+        plan,
+        pools,
+        positives,
+        qa,
+        report,
+        synth,
+        vocabulary,
+    )
 
     start = time.perf_counter()
     out = Path(config.out)
-    world, dataset_dir = out / "world", out / "dataset"
-    print(synth.run(synth.SynthConfig(out=world, logs=config.logs, seed=config.seed)))
-    summary = ingest.run(ingest.IngestConfig(world / "navsim_logs", world / "maps", dataset_dir, workers=config.workers))
+    world, root = out / "world", out / "dataset"
+    print(synth.run(synth.SynthConfig(out=world, logs=config.logs, seed=config.seed, images=not config.quick,
+                                  image_size=config.image_size)))
+    summary = ingest.run(ingest.IngestConfig(world / "navsim_logs", world / "maps", root, workers=config.workers))
     print(summary.render())
     if summary.exit_code:
         return summary.exit_code
-    dataset = Dataset(dataset_dir)
-    cache = metric_cache.run(metric_cache.MetricCacheConfig(dataset_dir, workers=config.workers))
-    print(cache.render(["metric_cache_v1", "failures"]))
+    dataset = Dataset(root)
+    for version in ("pdms", "epdms"):
+        cache = metric_cache.run(metric_cache.MetricCacheConfig(root, version, workers=config.workers))
+        print(cache.render([metric_version(version).cache_table, "failures"]))
+    print(vocabulary.run(vocabulary.VocabularyConfig(root, size=config.vocabulary_size)).render())
+    print(positives.run(positives.PositivesConfig(root, max_positives=config.max_positives, workers=config.workers)).render())
+    print(pca.run(pca.PcaConfig(root, variance_target=config.pca_variance)).render())
+    print(features.run(features.FeaturesConfig(root, workers=config.workers)).render())
 
-    candidates = out / "baselines.parquet"
-    baseline_candidates(dataset, candidates)
-    scores = score.run(score.ScoreConfig(candidates, out / "baseline_scores.parquet", dataset=dataset_dir, workers=config.workers))
-    frame = pl.from_arrow(scores.table).with_columns(
-        pl.when(pl.col("candidate_id") == 0).then(pl.lit("expert")).otherwise(pl.lit("constant_velocity")).alias("agent"))
-    print("\nPDMS (NAVSIM v1.1) of the expert and a constant-velocity agent, mean over scenes:")
-    print(frame.group_by("agent").agg(pl.len().alias("scenes"), *[pl.col(c).mean().round(3) for c in PDMS.columns])
-          .sort("agent", descending=True))
-
-    print(vocabulary.run(vocabulary.VocabularyConfig(dataset_dir, size=config.vocabulary_size)).render())
-    print(positives.run(positives.PositivesConfig(dataset_dir, max_positives=config.max_positives, workers=config.workers)).render())
-    print(pca.run(pca.PcaConfig(dataset_dir, variance_target=config.pca_variance)).render())
-    summary = pools.run(pools.PoolsConfig.from_toml(dataset_dir, workers=config.workers, figures_dir=out / "figures"))
+    _train(root, "vae", config)
+    _train(root, "decoder", config)
+    grid = {"grid": SchemeGrid(sizes=(16, 64))} if config.quick else {}
+    summary = pools.run(pools.PoolsConfig.from_toml(root, generator="clear-decoder", workers=config.workers,
+                                                    figures_dir=out / "figures", **grid))
     print(summary.render())
+    if summary.exit_code:
+        return summary.exit_code
+
+    print(qa.run(qa.QaJobConfig(root, workers=config.workers)).render())
+    _train(root, "llm", config, **({"data": {"max_train_scenes": 8}, "eval": {"per_type": 4}} if config.quick else {}))
+    print(llm_features.run(llm_features.LlmFeaturesConfig(root, root / "models" / "llm" / "default")).render())
+    _train(root, "scheduler", config)
+    _train(root, "scorer", config)
+    _train(root, "scorer", config, name="visual", data={"memory": "visual"})
+
+    submission = out / "submission.parquet"
+    print(plan.run(plan.PlanConfig(root, submission)).render())
+    print(evaluate.run(evaluate.EvaluateConfig(root, submission, "pdms", out / "evaluation")).render())
+    path = report.run(report.ReportConfig(root, workers=config.workers, progress=config.progress))
+
     for name, sql in {"scenes by maneuver": EXAMPLE_SQL, **pools.EXAMPLE_SQL}.items():
         print(f"\n{name}:{sql}")
         print(pl.from_arrow(query(dataset, sql)))
-    if summary.exit_code:
-        return summary.exit_code
+    print("\n" + "\n".join(path.read_text().splitlines()[:20]))
     print(f"\ndemo finished in {time.perf_counter() - start:.1f} s")
+    print(f"  report (Markdown + PNG):           {path}  ({path.parent / 'ablation.png'})")
     print(f"  world (NAVSIM logs, nuPlan maps):  {world}")
-    print(f"  dataset (parquet tables):          {dataset_dir}   → clear-data info --dataset {dataset_dir}")
-    print(f"  figures (pools_*.png, bev_*.png):  {out / 'figures'}")
-    print(f"  baseline scores:                   {out / 'baseline_scores.parquet'}")
+    print(f"  dataset (parquet tables):          {root}   → clear-data info --dataset {root}")
+    print(f"  trained networks (+ curves, figures): {root / 'models'}  (decoder: figure2.png)")
+    print(f"  pool figures (pools_*.png, bev_*.png): {out / 'figures'}")
+    print(f"  submission + per-token scores:     {submission}, {out / 'evaluation'}")
     return 0

@@ -137,20 +137,24 @@ def run(config: PlanConfig) -> PlanSummary:
     logs = select_tokens(dataset, config.split, config.heldout)
     splits = {log: s for log, (s, _) in log_shards(dataset).items()}
     plans: list[Plan] = []
-    read_seconds = 0.0
-    bar = tqdm(total=sum(map(len, logs.values())), desc="plan", unit="scene", disable=not config.progress)
+    start = time.perf_counter()
+    everything = [t for tokens in logs.values() for t in tokens]  # one scan of each memory table, not one per log
+    scorer_memory = _memory(dataset, scorer_meta["memory"], everything)
+    scheduler_memory = _memory(dataset, scheduler_source, everything) if scheduler_source else None
+    read_seconds = time.perf_counter() - start
+    bar = tqdm(total=len(everything), desc="plan", unit="scene", disable=not config.progress)
+    offset = 0
     for log, tokens in logs.items():
         start = time.perf_counter()
         scenes_of_log = read_planner_scenes(dataset, splits[log], log, decoder.encoder)
         scenes = [scenes_of_log[t] for t in tokens]
-        scorer_memory = _memory(dataset, scorer_meta["memory"], tokens)
-        scheduler_memory = _memory(dataset, scheduler_source, tokens) if scheduler_source else None
         read_seconds += time.perf_counter() - start
         for i in range(0, len(scenes), config.batch_size):
-            part = slice(i, i + config.batch_size)
-            plans += planner.plan(scenes[part], scheduler_memory.take(np.arange(len(tokens))[part]) if scheduler_memory
-                                  else None, scorer_memory.take(np.arange(len(tokens))[part]))
-            bar.update(len(scenes[part]))
+            rows = np.arange(offset + i, offset + min(i + config.batch_size, len(scenes)))
+            plans += planner.plan(scenes[i:i + config.batch_size],
+                                  scheduler_memory.take(rows) if scheduler_memory else None, scorer_memory.take(rows))
+            bar.update(len(rows))
+        offset += len(tokens)
     bar.close()
     total = time.perf_counter() - start_all
     seconds = {"read_inputs": read_seconds, **planner.seconds, "total": total}

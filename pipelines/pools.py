@@ -24,7 +24,7 @@ from clear_data.pools import drift_pca
 from clear_data.pools.generator import GeneratorSpec
 from clear_data.pools.labels import KOptRule
 from clear_data.pools.metrics import pool_versions
-from clear_data.pools.report import draw_figures, render_k_opt
+from clear_data.pools.report import compare_generators, draw_figures, render_k_opt
 from clear_data.pools.schemes import SchemeGrid
 from clear_data.pools.shard import TABLES, PoolPlan, pool_log, pools_stage
 from clear_data.pools.tables import rule_label
@@ -214,6 +214,9 @@ def run(config: PoolsConfig, generators: Mapping[str, GeneratorSpec | str] = GEN
     pooled = any(f.table == "labels" for m in dataset.markers(stage.name) for f in m.files)
     figures = (draw_figures(dataset, Path(config.figures_dir), generator, config.figure_scenes)
                if config.figures_dir and pooled else [])
+    others = sorted({p.parent.parent.name.removeprefix("generator=") for p in dataset.checked_files("labels")})
+    if figures and len(others) > 1:  # pools of several generators: side by side over their common scenes
+        figures.append(compare_generators(dataset, others, Path(config.figures_dir)))
     return PoolsSummary(jobs, int(jobs.total("scenes")), int(jobs.rows("candidates")), int(jobs.total("failed")),
                         render_k_opt(dataset, generator) if pooled else "", figures)
 

@@ -88,8 +88,8 @@ def train_llm(job, dataset: Dataset, processes: Processes) -> tuple[TrainResult,
                                             f"({corpus.heldout_scenes} held-out scenes)")
         lines.append(f"  {'type':<13} {'n':>4} {'model':>6} {'majority':>8} {'ppl':>6}")
         for t, r in reports.items():
-            extra = (f"  plan ADE {r.plan_ade_m:.2f} m vs majority {r.majority_plan_ade_m:.2f} m"
-                     if r.plan_ade_m is not None else "")
+            extra = (f"  plan ADE {r.plan_ade_m:.2f} m ({100 * r.plan_ade_share:.0f}% of answers hold 8 poses) vs "
+                     f"majority {r.majority_plan_ade_m:.2f} m" if r.plan_ade_m is not None else "")
             lines.append(f"  {t:<13} {r.questions:>4} {r.exact:>6.3f} {r.majority:>8.3f} {r.perplexity:>6.2f}{extra}")
         lines.append(f"  figures: {job.run_dir / ACCURACY_PNG}, {job.run_dir / 'curves.png'}")
     return result, lines

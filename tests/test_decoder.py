@@ -172,7 +172,9 @@ def test_baseline_generators_run_through_the_pool_job(pipeline_dataset, tmp_path
     shutil.copytree(pipeline_dataset.root, root)
     config = root / "grid.toml"
     config.write_text("[grid]\nalphas = [0.5]\nsizes = [4]\n")
-    assert cli(["pools", "--dataset", str(root), "--generator", name, "--config", str(config)]) == 0
+    assert cli(["pools", "--dataset", str(root), "--generator", name, "--config", str(config),
+                "--figures", str(tmp_path / "figures")]) == 0
+    assert (tmp_path / "figures" / "pools_compare.png").stat().st_size > 10_000  # beside drift-pca's pools
     rows = Dataset(root).read("candidates").to_pandas()
     ours = rows[rows["generator"] == name]
     assert len(ours) == rows["scene_token"].nunique() * 4 and ours["pdms"].between(0, 1).all()

@@ -1,9 +1,9 @@
-"""The README's first command: `clear-data demo` runs every stage on the embedded synthetic world."""
+"""The README's first command: `clear-data demo` runs every stage, data and models, on the embedded world
+(here with --quick: one epoch per network, so the test checks the plumbing, not what is learned)."""
 
 from __future__ import annotations
 
-import pyarrow.compute as pc
-import pyarrow.parquet as pq
+import json
 
 from clear_data.tables import Dataset
 from pipelines.cli import main as cli
@@ -11,18 +11,23 @@ from pipelines.cli import main as cli
 
 def test_demo_runs_every_stage(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert cli(["demo", "--out", str(out)]) == 0
+    assert cli(["demo", "--out", str(out), "--logs", "2", "--quick"]) == 0
     printed = capsys.readouterr().out
-    assert "demo finished" in printed and "PDMS (NAVSIM v1.1) of the expert" in printed
+    assert "demo finished" in printed and "report (Markdown + PNG)" in printed
     dataset = Dataset(out / "dataset")
-    labels = dataset.read("labels")
     scenes = dataset.read("scenes").num_rows
-    assert labels.num_rows == scenes > 0
+    labels = dataset.read("labels")
+    assert labels.num_rows == scenes > 0 and set(labels.column("generator").to_pylist()) == {"clear-decoder"}
     per_scene = dataset.read("candidates", columns=["scene_token"])["scene_token"].value_counts()
-    assert {c["counts"] for c in per_scene.to_pylist()} == {2016}
-    assert dataset.read("positives").num_rows > 0 and dataset.read("pca_basis").num_rows == 1
-    baselines = pq.read_table(out / "baseline_scores.parquet")  # expert (id 0) and constant velocity (id 1)
-    expert = baselines.filter(pc.equal(baselines["candidate_id"], 0))
-    assert baselines.num_rows == 2 * scenes and pc.mean(expert["pdms"]).as_py() > 0.8
+    assert {c["counts"] for c in per_scene.to_pylist()} == {480}  # --quick: 6 α × N ∈ {16, 64}
+    for table in ("positives", "pca_basis", "features", "qa", "llm_features"):
+        assert dataset.read(table).num_rows > 0, table
+    for model in ("vae", "decoder", "llm", "scheduler", "scorer"):
+        assert (out / "dataset" / "models" / model / "default" / "metrics.json").is_file(), model
+    assert (out / "dataset" / "models" / "scorer" / "visual" / "metrics.json").is_file()
+    assert (out / "submission.parquet").is_file() and (out / "evaluation" / "pdms.csv").is_file()
+    report = json.loads((out / "dataset" / "report" / "report.json").read_text())
+    assert len(report["rows"]) == 7 and report["scenes"] > 0
+    assert (out / "dataset" / "report" / "ablation.png").stat().st_size > 0
     assert (out / "figures" / "pools_summary.png").stat().st_size > 0
     assert len(list((out / "figures").glob("bev_*.png"))) == 4

@@ -98,8 +98,15 @@ def test_batches_bucket_by_length_and_resume_at_the_exact_batch(corpus, tokenize
     whole.set_epoch(1)
     expected = [b["input_ids"].tolist() for b in whole]
     assert len(expected) == len(whole) == 12 and sorted(i for b in whole.plan() for i in b) == list(range(48))
-    widths = [max(len(examples[i]) for i in b) - min(len(examples[i]) for i in b) for b in whole.plan()]
-    assert max(widths) < 8 + 8  # one bucket, or two neighbouring ones, per batch
+    lengths = np.array([len(e) for e in examples])
+
+    def padding(batches) -> int:
+        return int(sum(len(b) * lengths[b].max() - lengths[b].sum() for b in batches))
+
+    exact = np.argsort(lengths, kind="stable")
+    bound = padding([exact[i:i + 4] for i in range(0, 48, 4)]) + 2 * 7 * 48  # each position within its bucket of 8
+    shuffled = np.random.default_rng(0).permutation(48)
+    assert padding(whole.plan()) <= bound and padding(whole.plan()) < padding([shuffled[i:i + 4] for i in range(0, 48, 4)]) / 2
     whole.set_epoch(2)
     assert [b.tolist() for b in whole.plan()] != [b.tolist() for b in QaBatches(examples, 4, 1, 0).plan()]
     part = QaBatches(examples, 4, seed=1, pad_id=0)
@@ -231,7 +238,7 @@ def test_llm_features_rows_for_every_scene_deterministic_and_streamed(trained, t
     rows = list(stream)
     assert len(rows) == len(scenes) and rows[0]["states"].shape == (1, 8, 128) and rows[0]["mask"].shape == (8,)
 
-    assert cli(args + ["--layers", "-1,0", "--last-k", "4"]) == 0  # other settings redo every shard
+    assert cli(args + ["--layers", "-1", "0", "--last-k", "4"]) == 0  # other settings redo every shard
     _, states, mask = read_llm_features(dataset.read("llm_features"))
     assert states.shape == (len(scenes), 2, 4, 128) and mask.shape == (len(scenes), 4)
     model, tokenizer = load_base(run)

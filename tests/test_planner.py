@@ -58,6 +58,7 @@ def planned(model_dataset, tmp_path_factory):
     tiny = ["--dataset", str(root), "--preset", "tiny", "--epochs", "2", "--config", str(visual)]
     assert cli(["train", "scheduler", *tiny, "--batch-size", "16"]) == 0
     assert cli(["train", "scorer", *tiny, "--batch-size", "8"]) == 0
+    assert cli(["train", "scorer", *tiny, "--batch-size", "8", "--name", "visual"]) == 0
     out = root / "plans"
     assert cli(["plan", "--dataset", str(root), "--out", str(out / "adaptive.parquet")]) == 0
     assert cli(["plan", "--dataset", str(root), "--out", str(out / "fixed.parquet"), "--alpha", "0.5", "--n", "8",
@@ -90,3 +91,23 @@ def test_planner_is_deterministic(planned, tmp_path):
     a = pq.read_table(planned / "plans" / "adaptive.parquet")
     assert a.equals(pq.read_table(again))
     assert (planned / "models" / "scheduler" / "default" / "k_opt_confusion.png").is_file()
+
+
+def test_report_measures_every_row_on_the_held_out_scenes(planned):
+    import json
+
+    assert cli(["report", "--dataset", str(planned)]) == 0
+    report = planned / "report"
+    text = (report / "report.md").read_text()
+    for row in ("(a) visual scorer", "(b) LLM scorer", "(c) LLM scorer + adaptive", "expert", "PDM-Closed",
+                "constant velocity", "oracle best-of-pool"):
+        assert row in text, row
+    record = json.loads((report / "report.json").read_text())
+    rows = {r["name"]: r["averages"]["pdms"]["score"] for r in record["rows"]}
+    assert all(0 <= v <= 1 for v in rows.values())
+    # a row is the evaluate command's score of that row's submission
+    assert cli(["evaluate", "--dataset", str(planned), "--submission", str(report / "submissions" / "plan_c.parquet"),
+                "--out", str(planned / "check")]) == 0
+    summary = json.loads((planned / "check" / "pdms_summary.json").read_text())
+    assert abs(summary["score"] - rows["(c) LLM scorer + adaptive scheduler"]) < 1e-12
+    assert (report / "ablation.png").stat().st_size > 5_000

@@ -95,3 +95,48 @@ def _scene_cache(dataset: Dataset, split: str, log: str, token: str):
             if rows.num_rows:
                 return caches_from_table(rows)[0]
     raise NoDataError(f"scene {token}: no metric cache row to draw its map from")
+
+
+def compare_generators(dataset: Dataset, generators: list[str], out: Path, metric: str = "pdms") -> Path:
+    """``pools_compare.png``: per generator, over the scenes every one of them pooled, the k_opt histogram
+    and the mean best-of-N ``metric`` by (α, N) — the decoder's pools beside drift-pca's and the baselines'."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    con = connect(dataset)
+    marks = ", ".join("?" * len(generators))
+    common = f"""scene_token IN (SELECT scene_token FROM labels WHERE generator IN ({marks})
+                 GROUP BY scene_token HAVING count(DISTINCT generator) = {len(generators)})"""
+    cells = con.execute(f"""SELECT generator, alpha, n, avg({metric}_max), count(*) FROM schemes
+                            WHERE generator IN ({marks}) AND {common} GROUP BY ALL ORDER BY generator, n, alpha""",
+                        generators * 2).fetchall()
+    k_opt = con.execute(f"""SELECT generator, k_opt_alpha, k_opt_n, count(*) FROM labels WHERE generator IN ({marks})
+                            AND {common} GROUP BY ALL""", generators * 2).fetchall()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.2))
+    for g in generators:
+        rows = [r for r in cells if r[0] == g]
+        for n in sorted({r[2] for r in rows}):
+            line = [r for r in rows if r[2] == n]
+            right.plot([r[1] for r in line], [r[3] for r in line], marker="o", label=f"{g}, N = {n}")
+    schemes = sorted({(r[1], r[2]) for r in cells if r[0] in generators}, key=lambda s: (s[1], s[0]))
+    width = 0.8 / len(generators)
+    for i, g in enumerate(generators):
+        counts = {(a, n): c for gg, a, n, c in k_opt if gg == g}
+        total = max(sum(counts.values()), 1)
+        left.bar(np.arange(len(schemes)) + i * width, [counts.get(s, 0) / total for s in schemes], width, label=g)
+    left.set_xticks(np.arange(len(schemes)) + 0.4 - width / 2, [f"α{a:g}/N{n}" for a, n in schemes], rotation=90, fontsize=7)
+    left.set_ylabel("share of scenes with this k_opt")
+    left.legend(fontsize=8)
+    right.set_xlabel("α")
+    right.set_ylabel(f"mean best-of-N {metric}")
+    right.legend(fontsize=7)
+    scenes = max((r[4] for r in cells), default=0)
+    fig.suptitle(f"pools of {', '.join(generators)} over the same {scenes} scenes", fontsize=10)
+    fig.tight_layout()
+    path = Path(out) / "pools_compare.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

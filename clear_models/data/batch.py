@@ -36,10 +36,6 @@ class PlannerInputs:
         return cls(torch.from_numpy(np.stack([s.features for s in scenes]).astype(np.float32)),
                    torch.from_numpy(np.stack([s.ego for s in scenes])), torch.from_numpy(np.stack([s.command for s in scenes])))
 
-    def repeat(self, n: int) -> "PlannerInputs":
-        """Each scene n times in a row (B·n scenes)."""
-        return PlannerInputs(*(t.repeat_interleave(n, dim=0) for t in (self.features, self.ego, self.command)))
-
 
 @dataclass
 class DriftTargets:

@@ -7,7 +7,9 @@ and the majority-answer baseline on the same questions.
   question)``; :func:`~clear_data.qa.templates.parse_answer` reads its text back to a value,
   compared with the row's ``answer_value``. A text no template of the type matches is wrong
   (counted apart as *unparsed*). ``plan`` also gets the average displacement (m, x/y over the 8
-  waypoints) of parsed 8-pose plans, and the majority plan's on the same rows.
+  waypoints) against the reference of every answer holding at least 8 well-formed ``(x, y,
+  heading)`` triples (its first 8, even when the text around them matches no template), the share
+  of answers that do, and the majority plan's displacement on all rows.
 * **Perplexity**: exp of the mean negative log-likelihood of the reference answer tokens (the
   answer and its closing ``<|im_end|>``, teacher-forced), per type and over all tokens.
 * **Majority baseline**: the training split's most frequent ``answer_value`` of the type,
@@ -20,6 +22,7 @@ end of every row); teacher-forced batches right-pad, like training.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -28,12 +31,13 @@ import torch
 import torch.nn.functional as F
 
 from clear_data.qa import QA_TYPES, Templates, parse_answer
-from clear_data.qa.text import numbers_in
+from clear_data.qa.text import NUMBER, numbers_in
 from clear_models.llm.corpus import QaItem
 from clear_models.llm.sequences import IGNORE_INDEX, Example, collate
 from clear_models.llm.tokenizer import IM_END
 
 PLAN = "plan"
+_TRIPLE = re.compile(rf"\(({NUMBER}), ({NUMBER}), ({NUMBER})\)")
 
 
 def eval_subset(items: Sequence[QaItem], per_type: int, seed: int) -> list[QaItem]:
@@ -100,6 +104,12 @@ def greedy_answers(model, tokenizer, prompts: Sequence[Sequence[int]], max_new_t
     return texts
 
 
+def plan_numbers(text: str, poses: int = 8) -> list[float] | None:
+    """The first ``poses`` ``(x, y, heading)`` triples of a text, flat, or None when it holds fewer."""
+    found = _TRIPLE.findall(text)
+    return [float(v) for triple in found[:poses] for v in triple] if len(found) >= poses else None
+
+
 def plan_ade(text_numbers: Sequence[float], truth: Sequence[float]) -> float | None:
     """Mean x/y displacement (m) of two 8-pose plans given as flat numbers; None unless both have 8 poses."""
     a, b = np.asarray(text_numbers, dtype=float), np.asarray(truth, dtype=float)
@@ -118,7 +128,8 @@ class TypeReport:
     unparsed: float  # share of answers no template of the type reads
     perplexity: float
     answer_tokens: int
-    plan_ade_m: float | None = None  # plan: parsed 8-pose answers' average displacement
+    plan_ade_m: float | None = None  # plan: average displacement of the answers holding 8 poses
+    plan_ade_share: float | None = None  # … the share of answers that do
     majority_plan_ade_m: float | None = None
 
 
@@ -134,16 +145,15 @@ def score(items: Sequence[QaItem], answers: Sequence[str], nll: np.ndarray, coun
         exact = [p is not None and p.value == items[i].answer_value for p, i in zip(parsed, rows)]
         base = majority.get(qa_type, "")
         tokens = int(count[rows].sum())
-        ade = majority_ade = None
+        ade = share = majority_ade = None
         if qa_type == PLAN:
-            own = [plan_ade(p.numbers, numbers_in(items[i].answer_value)) if p else None for p, i in zip(parsed, rows)]
-            own = [a for a in own if a is not None]
-            ade = float(np.mean(own)) if own else None
-            majority_ade = float(np.mean([plan_ade(numbers_in(base), numbers_in(items[i].answer_value)) or 0.0
-                                          for i in rows]))
+            poses = [plan_numbers(answers[i]) for i in rows]
+            own = [plan_ade(p, numbers_in(items[i].answer_value)) for p, i in zip(poses, rows) if p is not None]
+            ade, share = (float(np.mean(own)) if own else None), len(own) / len(rows)
+            majority_ade = float(np.mean([plan_ade(numbers_in(base), numbers_in(items[i].answer_value)) for i in rows]))
         reports[qa_type] = TypeReport(
             qa_type, len(rows), float(np.mean(exact)), float(np.mean([items[i].answer_value == base for i in rows])), base,
-            float(np.mean([p is None for p in parsed])), math.exp(nll[rows].sum() / max(tokens, 1)), tokens, ade,
+            float(np.mean([p is None for p in parsed])), math.exp(nll[rows].sum() / max(tokens, 1)), tokens, ade, share,
             majority_ade)
     return reports
 

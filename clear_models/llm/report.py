@@ -29,10 +29,10 @@ def plot_accuracy(run_dir: Path, reports: dict[str, TypeReport], title: str) -> 
         ax.text(x[i] - 0.2, model[i] + 0.01, f"{model[i]:.2f}", ha="center", fontsize=7)
         ax.text(x[i] + 0.2, base[i] + 0.01, f"{base[i]:.2f}", ha="center", fontsize=7)
     ax.set_xticks(x, [f"{n}\n(n={reports[n].questions}, ppl {reports[n].perplexity:.2f})" for n in names], fontsize=7)
-    ax.set_ylim(0, 1.1)
+    ax.set_ylim(0, 1.25)
     ax.set_ylabel("held-out accuracy")
     ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="upper center", ncol=2)
     fig.tight_layout()
     path = Path(run_dir) / ACCURACY_PNG
     fig.savefig(path, dpi=120)

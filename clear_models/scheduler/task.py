@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from clear_data.errors import NoDataError
 from clear_models.data.memory import SceneMemory
 from clear_models.scheduler.config import SchedulerConfig
 from clear_models.scheduler.data import SchemeLabels
@@ -40,7 +41,7 @@ def choice_figures(chosen: np.ndarray, labels: SchemeLabels, train: SchemeLabels
            "heldout_oracle_mean_n": float(labels.sizes[labels.k_opt].mean())}
     try:
         out["heldout_paper_fixed_value"] = float(labels.values[:, labels.scheme(*PAPER_FIXED)].mean())
-    except Exception:  # a grid without (0.5, 64)
+    except NoDataError:  # the default grid (α 0, 0.2, …, 1) has no α = 0.5: the report plans it instead
         pass
     return out
 

@@ -1,8 +1,8 @@
 """Training the Cross-Attention Scorer with the shared loop: one (scene, scheme) pool per example.
 
-Held-out figures, on the pools with α = 0.5 (the paper's fixed scheme) and over every α: Spearman
-between scores and pdms per pool (mean), the pdms of the top-ranked candidate against the best in
-the pool (the oracle) and a random choice (the pool's mean pdms, its expectation).
+Held-out figures over the held-out scenes' pools (every α of the grid, one N): Spearman between
+scores and pdms per pool (mean), the pdms of the top-ranked candidate against the best in the pool
+(the oracle) and a random choice (the pool's mean pdms, its expectation).
 """
 
 from __future__ import annotations
@@ -73,11 +73,7 @@ class ScorerTask:
 
     def evaluate(self, model) -> dict[str, float]:
         scores = self.score(model, self.held_pools, self.held_memory)
-        fixed = np.isclose(self.held_pools.alpha, 0.5)
-        figures = ranking_figures(scores, self.held_pools.pdms, "heldout_all")
-        if fixed.any():
-            figures.update(ranking_figures(scores[fixed], self.held_pools.pdms[fixed], "heldout_a0.5"))
-        return figures
+        return ranking_figures(scores, self.held_pools.pdms, "heldout")
 
     def export(self, run_dir: Path) -> None:
         export_model(run_dir, self.model, {

@@ -289,13 +289,15 @@ def _add_demo(sub):
     p.add_argument("--logs", type=int, default=4, help="logs of the synthetic world")
     p.add_argument("--seed", type=int, default=0, help="world seed")
     p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument("--quick", action="store_true",
+                   help="one epoch per network, no camera images: every stage runs in a few minutes, nothing is learned")
     p.set_defaults(func=_demo)
 
 
 def _demo(args) -> int:
     from pipelines.demo import DemoConfig, run
 
-    return run(DemoConfig(out=args.out, logs=args.logs, seed=args.seed, workers=args.workers))
+    return run(DemoConfig(out=args.out, logs=args.logs, seed=args.seed, workers=args.workers, quick=args.quick))
 
 
 COMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info, _add_metric_cache, _add_score, _add_vocabulary,

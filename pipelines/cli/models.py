@@ -84,14 +84,6 @@ def _train(args) -> int:
     return 0
 
 
-def _layers(text: str) -> tuple[int, ...]:
-    try:
-        layers = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated layer indices (e.g. -1 or -1,12), got {text!r}") from None
-    return layers
-
-
 def _add_llm_features(sub):
     p = parser(sub, "llm-features", "hidden states of the fine-tuned LLM per scene prompt → table llm_features",
                description="Hidden states H_LLM of the fine-tuned LLM per scene → table llm_features: the scene prompt of "
@@ -100,8 +92,8 @@ def _add_llm_features(sub):
     dataset_arg(p)
     p.add_argument("--checkpoint", type=Path, required=True, metavar="DIR",
                    help="a `train llm` run directory (DATASET/models/llm/<run>), or any local Qwen 3.5 checkpoint")
-    p.add_argument("--layers", type=_layers, default=(-1,), metavar="I[,J…]",
-                   help="hidden_states indices: 0 = embeddings, -1 = last layer (after the final norm)")
+    p.add_argument("--layers", type=int, nargs="+", default=[-1], metavar="I",
+                   help="hidden_states indices, one or more (-1 12): 0 = embeddings, -1 = last layer (after the final norm)")
     p.add_argument("--last-k", type=int, default=8, help="keep the last K prompt tokens")
     p.add_argument("--batch-size", type=int, default=8, help="prompts per forward pass")
     p.add_argument("--max-length", type=int, default=1024, help="prompt tokens kept (cut from the front)")
@@ -111,7 +103,7 @@ def _add_llm_features(sub):
 def _llm_features(args) -> int:
     from pipelines.llm_features import LlmFeaturesConfig, run
 
-    summary = run(LlmFeaturesConfig(args.dataset, args.checkpoint, args.layers, args.last_k, args.batch_size,
+    summary = run(LlmFeaturesConfig(args.dataset, args.checkpoint, tuple(args.layers), args.last_k, args.batch_size,
                                     args.max_length))
     print(summary.render())
     return summary.exit_code

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipelines.cli.common import dataset_arg, parser
+from pipelines.cli.common import dataset_arg, parser, workers_arg
 
 
 def _add_plan(sub):
@@ -36,4 +36,30 @@ def _plan(args) -> int:
     return 0
 
 
-COMMANDS = (_add_plan,)
+def _add_report(sub):
+    p = parser(sub, "report", "the paper's ablation rows (a)–(c) and bounds on held-out scenes → report.md + PNG",
+               description="Runs `plan` three ways (visual scorer fixed; LLM scorer fixed; LLM scorer + scheduler), "
+                           "builds the expert, PDM-Closed, constant-velocity and oracle best-of-pool submissions, scores "
+                           "all with `evaluate` (pdms, and epdms when the v2 metric cache exists) and writes "
+                           "DATASET/report/report.md, ablation.png, report.json.")
+    dataset_arg(p)
+    p.add_argument("--out", type=Path, default=None, help="report folder (default DATASET/report)")
+    p.add_argument("--heldout", type=float, default=0.1, help="held-out fraction the training jobs used")
+    p.add_argument("--decoder", default="default", help="decoder run")
+    p.add_argument("--scheduler", default="default", help="scheduler run")
+    p.add_argument("--scorer", default="default", help="the LLM scorer run (rows b, c)")
+    p.add_argument("--visual-scorer", default="visual", help="the scorer run trained on the visual features (row a)")
+    workers_arg(p)
+    p.set_defaults(func=_report)
+
+
+def _report(args) -> int:
+    from pipelines.report import ReportConfig, run
+
+    path = run(ReportConfig(args.dataset, args.out, args.heldout, args.decoder, args.scheduler, args.scorer,
+                            args.visual_scorer, args.workers))
+    print(f"report: {path}\n  {path.read_text().splitlines()[0]}; figure {path.parent / 'ablation.png'}")
+    return 0
+
+
+COMMANDS = (_add_plan, _add_report)
