@@ -33,7 +33,7 @@ class DemoConfig:
     max_positives: int = 8
     pca_variance: float = 0.999  # finer than the stage's 99.5% default: α = 1 candidates land within ~0.1 m of the expert
     image_size: tuple[int, int] = (640, 360)  # the renderer's cost is per pixel; NAVSIM's 1920×1080 is a flag away
-    quick: bool = False  # one epoch per network, no images, N ∈ {16, 64}, 8 LLM training scenes: every stage runs,
+    quick: bool = False  # one epoch per network, no images, N = 16 pools, 8 LLM training scenes: every stage runs,
     # nothing is learned (the test)
     progress: bool = True
 
@@ -94,7 +94,7 @@ def run(config: DemoConfig) -> int:
 
     _train(root, "vae", config)
     _train(root, "decoder", config)
-    grid = {"grid": SchemeGrid(sizes=(16, 64))} if config.quick else {}
+    grid = {"grid": SchemeGrid(sizes=(16,))} if config.quick else {}
     summary = pools.run(pools.PoolsConfig.from_toml(root, generator="clear-decoder", workers=config.workers,
                                                     figures_dir=out / "figures", **grid))
     print(summary.render())
@@ -105,8 +105,9 @@ def run(config: DemoConfig) -> int:
     _train(root, "llm", config, **({"data": {"max_train_scenes": 8}, "eval": {"per_type": 4}} if config.quick else {}))
     print(llm_features.run(llm_features.LlmFeaturesConfig(root, root / "models" / "llm" / "default")).render())
     _train(root, "scheduler", config)
-    _train(root, "scorer", config)
-    _train(root, "scorer", config, name="visual", data={"memory": "visual"})
+    n = {"n": 16} if config.quick else {}  # the scorer's examples: pools of this N
+    _train(root, "scorer", config, data=n)
+    _train(root, "scorer", config, name="visual", data={"memory": "visual", **n})
 
     submission = out / "submission.parquet"
     print(plan.run(plan.PlanConfig(root, submission)).render())

@@ -134,3 +134,28 @@ def model_dataset(pipeline_dataset, tmp_path_factory):
     assert main(["train", "vae", *tiny]) == 0
     assert main(["train", "decoder", *tiny]) == 0
     return Dataset(root)
+
+
+@pytest.fixture(scope="session")
+def qa_dataset(world_dataset, tmp_path_factory):
+    """``world_dataset`` plus the grounded QA table (the real job)."""
+    import shutil
+
+    from clear_data.tables import Dataset
+    from pipelines.qa import QaJobConfig, run
+
+    root = tmp_path_factory.mktemp("qa") / "ds"
+    shutil.copytree(world_dataset.root, root)
+    summary = run(QaJobConfig(root, progress=False))
+    assert summary.exit_code == 0, summary.render()
+    return Dataset(root)
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """torch on one thread for a module (tiny models: threads cost more than they bring)."""
+    torch = pytest.importorskip("torch")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

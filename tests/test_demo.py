@@ -19,7 +19,7 @@ def test_demo_runs_every_stage(tmp_path, capsys):
     labels = dataset.read("labels")
     assert labels.num_rows == scenes > 0 and set(labels.column("generator").to_pylist()) == {"clear-decoder"}
     per_scene = dataset.read("candidates", columns=["scene_token"])["scene_token"].value_counts()
-    assert {c["counts"] for c in per_scene.to_pylist()} == {480}  # --quick: 6 α × N ∈ {16, 64}
+    assert {c["counts"] for c in per_scene.to_pylist()} == {96}  # --quick: 6 α × N = 16
     for table in ("positives", "pca_basis", "features", "qa", "llm_features"):
         assert dataset.read(table).num_rows > 0, table
     for model in ("vae", "decoder", "llm", "scheduler", "scorer"):

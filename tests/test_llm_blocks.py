@@ -4,8 +4,6 @@ mask, hidden-state shapes and padding invariance, a few AdamW steps lowering the
 
 from __future__ import annotations
 
-import shutil
-
 import numpy as np
 import pytest
 
@@ -16,24 +14,12 @@ from clear_models.llm.model import build_model, load_base, model_hash, save_mode
 from clear_models.llm.sequences import IGNORE_INDEX, answer_tokens, collate, encode_example, length_batches  # noqa: E402
 from clear_models.llm.tokenizer import IM_END, chat_completion, chat_prefix, load_tokenizer, train_tokenizer  # noqa: E402
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
-def qa_rows(world_dataset, tmp_path_factory):
-    from clear_data.tables import Dataset
-    from pipelines.qa import QaJobConfig, run
-
-    root = tmp_path_factory.mktemp("llm") / "ds"
-    shutil.copytree(world_dataset.root, root)
-    assert run(QaJobConfig(root, progress=False)).exit_code == 0
-    return Dataset(root).read("qa").to_pylist()
+def qa_rows(qa_dataset):
+    return qa_dataset.read("qa").to_pylist()
 
 
 def _texts(rows):

@@ -27,8 +27,7 @@ from clear_models.llm.task import LlmTask, QaBatches, tokenizer_texts  # noqa: E
 from clear_models.llm.tokenizer import train_tokenizer  # noqa: E402
 from clear_models.train.distributed import Processes  # noqa: E402
 from pipelines.cli import main as cli  # noqa: E402
-from pipelines.qa import QaJobConfig, read_templates  # noqa: E402
-from pipelines.qa import run as qa_run  # noqa: E402
+from pipelines.qa import read_templates  # noqa: E402
 
 QUICK = """
 [data]
@@ -43,20 +42,7 @@ checkpoint_every = 4
 """
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def qa_dataset(world_dataset, tmp_path_factory):
-    root = tmp_path_factory.mktemp("llm_train") / "ds"
-    shutil.copytree(world_dataset.root, root)
-    assert qa_run(QaJobConfig(root, progress=False)).exit_code == 0
-    return Dataset(root)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
@@ -86,6 +72,7 @@ def test_prompt_view_keeps_what_the_questions_ask(corpus, qa_dataset):
     with pytest.raises(SchemaError):
         view_prompt("not a scene prompt", PromptView(header=False))
     assert corpus.train_scenes == 6 and {it.scene_token for it in corpus.train}.isdisjoint(it.scene_token for it in corpus.heldout)
+    assert len(corpus.heldout) == 8 * corpus.heldout_scenes  # the scenes max_train_scenes leaves out go nowhere
     assert corpus.heldout and all(HEADER not in it.prompt for it in corpus.train)
 
 

@@ -27,15 +27,6 @@ def _templates_dict() -> dict:
     return tomllib.loads(DEFAULT_TEMPLATES.read_text())
 
 
-@pytest.fixture(scope="module")
-def qa_dataset(world_dataset, tmp_path_factory):
-    root = tmp_path_factory.mktemp("qa") / "ds"
-    shutil.copytree(world_dataset.root, root)
-    summary = run(QaJobConfig(root, progress=False))
-    assert summary.exit_code == 0, summary.render()
-    return Dataset(root)
-
-
 # -- an independent recomputation of the facts from the raw tables --------------------------------
 def _local(points, pose):
     """Global (N, 2) → ego frame of ``pose`` (x, y, heading)."""

@@ -68,7 +68,13 @@ class ClearDecoderGenerator:
             return self.model(PlannerInputs.of([scene]), torch.tensor([float(alpha)]), noise)
 
     def generate(self, scene: PlannerScene, alpha: float, n: int, seed: int) -> Generated:
-        out = self.decode(scene, alpha, n, seed)
+        """The pool job's call: one thread (its workers parallelise over logs), the caller's setting restored."""
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            out = self.decode(scene, alpha, n, seed)
+        finally:
+            torch.set_num_threads(threads)
         poses = out.poses[0].double().numpy()  # (n, 8, 3)
         return Generated(poses, np.full(n, -1, np.int64), out.coefficients[0].double().numpy())
 
@@ -82,7 +88,6 @@ def _run_dir(dataset: Dataset, params: Mapping[str, Any]) -> Path:
 
 
 def _build(dataset: Dataset, params: Mapping[str, Any]) -> ClearDecoderGenerator:
-    torch.set_num_threads(1)  # the pool job parallelises over logs; generation is a small part of a pool's cost
     run_dir = _run_dir(dataset, params)
     model, meta = load_decoder(run_dir, dataset)
     return ClearDecoderGenerator(model, meta["features"]["encoder"], model_hash(model), str(run_dir))

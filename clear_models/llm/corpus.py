@@ -82,7 +82,7 @@ def load_qa_corpus(dataset: Dataset, view: PromptView = PromptView(), heldout_fr
         item = QaItem(r["qa_id"], r["scene_token"], r["qa_type"], prompt, r["question"], r["answer"], r["answer_value"])
         if r["scene_token"] in keep:
             train.append(item)
-        elif r["source"] == GENERATED and r["qa_type"] in QA_TYPES:
+        elif held[r["scene_token"]] and r["source"] == GENERATED and r["qa_type"] in QA_TYPES:
             heldout.append(item)
     held_scenes = sum(held.values())
     if not train or not heldout:

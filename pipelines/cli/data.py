@@ -290,7 +290,7 @@ def _add_demo(sub):
     p.add_argument("--seed", type=int, default=0, help="world seed")
     p.add_argument("--workers", type=int, default=2, help="worker processes")
     p.add_argument("--quick", action="store_true",
-                   help="one epoch per network, no camera images: every stage runs in a few minutes, nothing is learned")
+                   help="one epoch per network, no camera images, N = 16 pools: every stage runs in a few minutes, nothing is learned")
     p.set_defaults(func=_demo)
 
 
