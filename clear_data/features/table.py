@@ -55,13 +55,18 @@ def features_table(rows: list[SceneFeatures], log_name: str, encoder: str, check
     })
 
 
-def read_features(dataset: Dataset, encoder: str, split: str, log: str) -> dict[str, np.ndarray]:
-    """scene_token → (T, D) float16 of one log shard."""
-    table = dataset.read_shard(TABLE, log, {"encoder": encoder, "split": split},
-                               columns=["scene_token", "num_tokens", "token_dim", "tokens"])
+GRID_COLUMNS = ["scene_token", "num_tokens", "token_dim", "tokens"]  # what feature_grids reads
+
+
+def feature_grids(table: pa.Table) -> dict[str, np.ndarray]:
+    """Rows of the table (at least GRID_COLUMNS) → scene_token → (T, D) float16."""
     if not table.num_rows:
         return {}
     t, d = table["num_tokens"][0].as_py(), table["token_dim"][0].as_py()
     flat = table.column("tokens").combine_chunks().flatten().flatten().to_numpy(zero_copy_only=False)
-    grid = flat.reshape(table.num_rows, t, d)
-    return dict(zip(table.column("scene_token").to_pylist(), grid))
+    return dict(zip(table.column("scene_token").to_pylist(), flat.reshape(table.num_rows, t, d)))
+
+
+def read_features(dataset: Dataset, encoder: str, split: str, log: str) -> dict[str, np.ndarray]:
+    """scene_token → (T, D) float16 of one log shard."""
+    return feature_grids(dataset.read_shard(TABLE, log, {"encoder": encoder, "split": split}, columns=GRID_COLUMNS))

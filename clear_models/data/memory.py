@@ -15,6 +15,7 @@ import pyarrow.dataset as ds
 from clear_data.errors import ConfigError, NoDataError
 from clear_data.tables import Dataset
 from clear_models.data.scenes import features_of
+from clear_models.llm.features import read_llm_features
 
 LLM_FEATURES = "llm_features"
 MEMORIES = ("llm", "visual")  # H_LLM (llm_features) | the visual features table (the scorer of ablation row a)
@@ -40,17 +41,15 @@ def llm_memory(dataset: Dataset, tokens: list[str]) -> SceneMemory:
     if len(models) != 1:
         raise NoDataError(f"{dataset.root}: llm_features of {len(models)} models {models[:3]}; keep one (rerun "
                           "`clear-data llm-features`)")
-    found = table.column("scene_token").to_pylist()
+    found, states, mask = read_llm_features(table)  # (S, L, K, D), (S, K)
     missing = sorted(set(tokens) - set(found))
     if missing:
         raise NoDataError(f"{dataset.root}: no llm_features for {len(missing)} scenes, e.g. {missing[:3]}")
-    layers, width, dim = (table[c][0].as_py() for c in ("num_layers", "num_tokens", "hidden_dim"))
-    states = table.column("states").combine_chunks().flatten().flatten().flatten().to_numpy(zero_copy_only=False)
-    states = states.reshape(len(found), layers * width, dim).astype(np.float16)  # (S, L·K, D)
-    mask = np.asarray(table.column("mask").to_pylist(), dtype=bool).reshape(len(found), width)
     order = {t: i for i, t in enumerate(found)}
     rows = np.array([order[t] for t in tokens], dtype=np.int64)
-    return SceneMemory(list(tokens), states[rows], np.tile(mask[rows], (1, layers)), f"llm:{models[0]}")
+    _, layers, width, dim = states.shape
+    return SceneMemory(list(tokens), states[rows].reshape(len(rows), layers * width, dim),  # (S, L·K, D)
+                       np.tile(mask[rows], (1, layers)), f"llm:{models[0]}")
 
 
 def visual_memory(dataset: Dataset, encoder: str, tokens: list[str]) -> SceneMemory:

@@ -15,6 +15,7 @@ import pyarrow.dataset as ds
 import torch
 
 from clear_data.errors import NoDataError
+from clear_data.features.table import GRID_COLUMNS, feature_grids
 from clear_data.pools.inputs import ego_vector
 from clear_data.positives.table import scene_positives_from_table
 from clear_data.tables import Dataset
@@ -122,12 +123,9 @@ def scene_batches(dataset: Dataset, index: SceneIndex, encoder: str, tokens: lis
 
 def features_of(dataset: Dataset, encoder: str, tokens: list[str]) -> np.ndarray:
     """(len(tokens), T, D) float16 token grids of the given scenes, in that order (evaluation, figures)."""
-    table = dataset.scan(FEATURES).to_table(columns=["scene_token", "num_tokens", "token_dim", "tokens"],
-                                            filter=(ds.field("encoder") == encoder) & ds.field("scene_token").isin(tokens))
-    if table.num_rows != len(set(tokens)):
-        missing = sorted(set(tokens) - set(table.column("scene_token").to_pylist()))[:3]
-        raise NoDataError(f"{dataset.root}: no {encoder} features for scenes {missing}")
-    t, d = table["num_tokens"][0].as_py(), table["token_dim"][0].as_py()
-    grid = table.column("tokens").combine_chunks().flatten().flatten().to_numpy(zero_copy_only=False).reshape(-1, t, d)
-    order = {tok: i for i, tok in enumerate(table.column("scene_token").to_pylist())}
-    return grid[[order[tok] for tok in tokens]]
+    grids = feature_grids(dataset.scan(FEATURES).to_table(
+        columns=GRID_COLUMNS, filter=(ds.field("encoder") == encoder) & ds.field("scene_token").isin(tokens)))
+    missing = sorted(set(tokens) - set(grids))
+    if missing:
+        raise NoDataError(f"{dataset.root}: no {encoder} features for scenes {missing[:3]}")
+    return np.stack([grids[tok] for tok in tokens])
