@@ -34,7 +34,7 @@ from clear_models.scheduler.config import SchedulerConfig
 from clear_models.scheduler.model import AdaptiveScheduler
 from clear_models.scorer.config import ScorerConfig
 from clear_models.scorer.model import CrossAttentionScorer
-from clear_models.train.checkpoint import load_exported, read_exported
+from clear_models.train.checkpoint import load_exported, read_exported, run_directory
 
 
 @dataclass(frozen=True)
@@ -74,20 +74,15 @@ class PlanSummary:
                 f"mean N {self.mean_n:.1f})\n  ms per scene: {stages}")
 
 
-def run_dir(dataset: Dataset, model: str, name: str) -> Path:
-    path = Path(name)
-    return path if (path / "model.json").is_file() else dataset.root / "models" / model / name
-
-
 def _scheduler(dataset: Dataset, name: str) -> tuple[AdaptiveScheduler, dict]:
-    folder = run_dir(dataset, "scheduler", name)
+    folder = run_directory(dataset.root, "scheduler", name)
     meta = read_exported(folder)
     model = AdaptiveScheduler(SchedulerConfig(**meta["config"]), meta["memory_dim"], len(meta["schemes"]["n"]))
     return load_exported(model, folder).eval(), meta
 
 
 def _scorer(dataset: Dataset, name: str) -> tuple[CrossAttentionScorer, dict]:
-    folder = run_dir(dataset, "scorer", name)
+    folder = run_directory(dataset.root, "scorer", name)
     meta = read_exported(folder)
     model = CrossAttentionScorer(ScorerConfig(**meta["config"]), meta["candidate_dim"], meta["memory_dim"])
     return load_exported(model, folder).eval(), meta
@@ -124,13 +119,13 @@ def select_tokens(dataset: Dataset, split: str | None, heldout: float | None) ->
 def run(config: PlanConfig) -> PlanSummary:
     dataset = Dataset(config.dataset)
     start_all = time.perf_counter()
-    decoder = DECODER.build(dataset, {"checkpoint": str(run_dir(dataset, "decoder", config.decoder))})
+    decoder = DECODER.build(dataset, {"checkpoint": str(run_directory(dataset.root, "decoder", config.decoder))})
     scorer, scorer_meta = _scorer(dataset, config.scorer)
     if config.alpha is None:
         scheduler, meta = _scheduler(dataset, config.scheduler)
         schemes = list(zip(meta["schemes"]["alpha"], meta["schemes"]["n"]))
         planner = ClearPlanner(decoder, scorer, scheduler, schemes, seed=config.seed)
-        scheduler_source, scheduler_name = meta["memory"], str(run_dir(dataset, "scheduler", config.scheduler))
+        scheduler_source, scheduler_name = meta["memory"], str(run_directory(dataset.root, "scheduler", config.scheduler))
     else:
         planner = ClearPlanner(decoder, scorer, None, fixed=(config.alpha, config.n), seed=config.seed)
         scheduler_source, scheduler_name = None, f"fixed α = {config.alpha}, N = {config.n}"

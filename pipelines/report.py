@@ -26,6 +26,7 @@ from clear_data.evaluation import baselines
 from clear_data.evaluation.submission import write_submission
 from clear_data.tables import Dataset, atomic_write_bytes, write_json
 from clear_data.tables.splits import heldout_mask
+from clear_models.train.checkpoint import run_directory
 from pipelines import evaluate, plan
 
 FIXED = (0.5, 64)
@@ -102,7 +103,7 @@ def run(config: ReportConfig) -> Path:
         path = out / "submissions" / f"{name.split(' ')[0].lower().replace('-', '_')}.parquet"
         write_submission(submission, path)
         rows.append(score(name, path, mean_n=2016.0 if name.startswith("oracle") else None))
-    scheduler_dir = plan.run_dir(dataset, "scheduler", config.scheduler)
+    scheduler_dir = run_directory(dataset.root, "scheduler", config.scheduler)
     scheduler = json.loads((scheduler_dir / "metrics.json").read_text())
     figure = plot_rows(out / "ablation.png", rows, metrics[0])
     text = render(rows, metrics, latency, scheduler, scheduler_dir, len(held), time.perf_counter() - start, figure)

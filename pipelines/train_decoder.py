@@ -3,8 +3,6 @@ frozen VAE encoder (``[data] vae``) and PCA basis; Figure 2 drawn at the end."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from clear_data.errors import NoDataError
 from clear_data.tables import Dataset
 from clear_data.trajectory.tables import load_basis
@@ -12,14 +10,10 @@ from clear_models.data.scenes import feature_tokens, load_scene_index
 from clear_models.decoder.config import DriftConfig, preset
 from clear_models.decoder.figure import plot_figure2
 from clear_models.decoder.task import DecoderTask
+from clear_models.train.checkpoint import run_directory
 from clear_models.train.distributed import Processes
 from clear_models.train.loop import TrainResult, train
 from clear_models.vae.model import load_encoder
-
-
-def vae_run_dir(dataset: Dataset, name: str) -> Path:
-    path = Path(name)
-    return path if path.is_dir() and (path / "encoder.json").is_file() else dataset.root / "models" / "vae" / name
 
 
 def train_decoder(job, dataset: Dataset, processes: Processes) -> tuple[TrainResult, list[str]]:
@@ -28,7 +22,7 @@ def train_decoder(job, dataset: Dataset, processes: Processes) -> tuple[TrainRes
     config = preset(model.pop("preset", "small"), **model)
     drift = DriftConfig(**job.settings.get("drift", {}))
     encoder_name = data.get("encoder", "bev")
-    vae_dir = vae_run_dir(dataset, data.get("vae", "default"))
+    vae_dir = run_directory(dataset.root, "vae", data.get("vae", "default"))
     vae = load_encoder(vae_dir)
     index = load_scene_index(dataset, with_positives=True, max_positives=data.get("max_positives", 32))
     have = feature_tokens(dataset, encoder_name)

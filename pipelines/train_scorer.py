@@ -12,23 +12,17 @@ from clear_models.decoder.generator import SPEC as DECODER
 from clear_models.scorer.config import preset
 from clear_models.scorer.data import load_scorer_pools
 from clear_models.scorer.task import ScorerTask
+from clear_models.train.checkpoint import run_directory
 from clear_models.train.distributed import Processes
 from clear_models.train.loop import TrainResult, train
-
-
-def decoder_params(dataset: Dataset, name: str) -> dict:
-    """``[data] decoder`` → the clear-decoder generator's parameters (a run name under models/decoder or a path)."""
-    from pathlib import Path
-
-    path = Path(name)
-    return {"checkpoint": str(path if path.is_dir() else dataset.root / "models" / "decoder" / name)}
 
 
 def train_scorer(job, dataset: Dataset, processes: Processes) -> tuple[TrainResult, list[str]]:
     model = dict(job.settings.get("model", {}))
     data = job.settings.get("data", {})
     config = preset(model.pop("preset", "small"), **model)
-    generator = DECODER.build(dataset, decoder_params(dataset, data.get("decoder", "default")))
+    run = run_directory(dataset.root, "decoder", data.get("decoder", "default"))  # whose pools it scores
+    generator = DECODER.build(dataset, {"checkpoint": str(run)})
     scenes = sorted(dataset.read("labels", columns=["scene_token"], filter=ds.field("generator") == generator.name)
                     .column("scene_token").to_pylist())
     pools = load_scorer_pools(dataset, generator, scenes, data.get("n", 64), data.get("metric", "pdms"), job.progress)

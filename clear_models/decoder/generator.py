@@ -30,7 +30,7 @@ from clear_data.trajectory.tables import PCA, PCA_SHARD, load_basis
 from clear_models.data.batch import PlannerInputs
 from clear_models.decoder.config import DecoderConfig
 from clear_models.decoder.model import ClearDecoder, DecoderOutput
-from clear_models.train.checkpoint import load_exported, model_hash, read_exported
+from clear_models.train.checkpoint import load_exported, model_hash, read_exported, run_directory
 
 NAME = "clear-decoder"
 
@@ -83,8 +83,7 @@ def _run_dir(dataset: Dataset, params: Mapping[str, Any]) -> Path:
     unknown = sorted(set(params) - {"checkpoint"})
     if unknown:
         raise ConfigError(f"{NAME}: unknown parameters {unknown}; known ['checkpoint']")
-    given = params.get("checkpoint") or ""
-    return Path(given) if given else dataset.root / "models" / "decoder" / "default"
+    return run_directory(dataset.root, "decoder", params.get("checkpoint") or "default")
 
 
 def _build(dataset: Dataset, params: Mapping[str, Any]) -> ClearDecoderGenerator:

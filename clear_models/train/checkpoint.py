@@ -113,6 +113,13 @@ def export_model(run_dir: Path, model: torch.nn.Module, config: dict, name: str 
     return run_dir / f"{name}.safetensors"
 
 
+def run_directory(root: Path, model: str, name: str) -> Path:
+    """A run named on the command line or in a config: a run directory (one holding ``model.json``, the export)
+    as given, else the run of that name under ``DATASET/models/<model>/``."""
+    path = Path(name)
+    return path if (path / "model.json").is_file() else Path(root) / "models" / model / name
+
+
 def read_exported(run_dir: Path, name: str = "model") -> dict:
     """The JSON config an export wrote (``<name>.json``); a named error when the run has not exported it."""
     from clear_data.errors import NoDataError
