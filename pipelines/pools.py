@@ -214,9 +214,9 @@ def run(config: PoolsConfig, generators: Mapping[str, GeneratorSpec | str] = GEN
     pooled = any(f.table == "labels" for m in dataset.markers(stage.name) for f in m.files)
     figures = (draw_figures(dataset, Path(config.figures_dir), generator, config.figure_scenes)
                if config.figures_dir and pooled else [])
-    others = sorted({p.parent.parent.name.removeprefix("generator=") for p in dataset.checked_files("labels")})
-    if figures and len(others) > 1:  # pools of several generators: side by side over their common scenes
-        figures.append(compare_generators(dataset, others, Path(config.figures_dir)))
+    present = sorted(set(dataset.read("labels", columns=["generator"]).column("generator").to_pylist())) if figures else []
+    if len(present) > 1:  # pools of several generators: side by side over their common scenes
+        figures.append(compare_generators(dataset, present, Path(config.figures_dir)))
     return PoolsSummary(jobs, int(jobs.total("scenes")), int(jobs.rows("candidates")), int(jobs.total("failed")),
                         render_k_opt(dataset, generator) if pooled else "", figures)
 
