@@ -23,6 +23,8 @@ import torch
 from clear_data.pools.baselines import constant_velocity
 from clear_data.pools.drift_pca import basis_fingerprint
 from clear_data.pools.inputs import VELOCITY_SCALE
+from clear_data.pools.labels import mean_pairwise_distance
+from clear_data.positives.sampling import mean_waypoint_distance
 from clear_data.tables import Dataset
 from clear_data.trajectory.maneuvers import Maneuver
 from clear_data.trajectory.pca import PcaBasis
@@ -39,17 +41,11 @@ FIGURE_ALPHAS = (0.1, 0.5, 0.9)
 FIGURE_DIR = "figure2"
 
 
-def ade(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Average displacement error over the 8 waypoints: (..., 8, 3), (..., 8, 3) → (...) metres."""
-    return np.linalg.norm(a[..., :2] - b[..., :2], axis=-1).mean(axis=-1)
-
-
 def pool_geometry(candidates: np.ndarray, expert: np.ndarray) -> dict[str, float]:
-    """(S, N, 8, 3) candidates, (S, 8, 3) experts → diversity, mean ADE and min-ADE, averaged over scenes."""
-    n = candidates.shape[1]
-    pairwise = ade(candidates[:, :, None], candidates[:, None])  # (S, N, N)
-    to_expert = ade(candidates, expert[:, None])  # (S, N)
-    return {"diversity_m": float(pairwise.sum(axis=(1, 2)).mean() / (n * (n - 1))),
+    """(S, N, 8, 3) candidates, (S, 8, 3) experts → diversity (the pools' pairwise measure), mean ADE and
+    min-ADE, averaged over scenes."""
+    to_expert = mean_waypoint_distance(candidates, expert[:, None])  # (S, N) ADE
+    return {"diversity_m": float(mean_pairwise_distance(candidates[..., :2]).mean()),
             "ade_m": float(to_expert.mean()), "min_ade_m": float(to_expert.min(axis=1).mean())}
 
 
@@ -99,7 +95,7 @@ class DecoderTask:
         rows = self.index.rows(self.heldout_tokens)
         expert = self.index.expert[rows]
         speed = np.hypot(self.index.ego[rows, 0], self.index.ego[rows, 1]) * VELOCITY_SCALE
-        metrics = {"heldout_constant_velocity_ade_m": float(ade(constant_velocity(speed), expert).mean())}
+        metrics = {"heldout_constant_velocity_ade_m": float(mean_waypoint_distance(constant_velocity(speed), expert).mean())}
         for alpha in EVAL_ALPHAS:
             poses, _ = self.generate(model, rows, self.heldout_features, alpha, self.eval_candidates)
             for name, value in pool_geometry(poses, expert).items():
