@@ -12,11 +12,11 @@ import pyarrow.dataset as ds
 
 from clear_data.errors import NoDataError
 from clear_data.evaluation.submission import Submission
+from clear_data.geometry import absolute_to_relative
 from clear_data.pdm.versions import metric_version
 from clear_data.pools.baselines import constant_velocity
 from clear_data.tables import Dataset
 from clear_data.tables.codecs import list_array_to_numpy
-from clear_data.trajectory.pca import wrap_angle
 
 CLOSED_STEPS = np.arange(5, 41, 5)  # PDM-Closed's 10 Hz reference at t = 0.5 … 4.0 s
 
@@ -38,14 +38,6 @@ def constant_velocity_submission(dataset: Dataset, tokens: list[str]) -> Submiss
     return Submission(table.column("scene_token").to_pylist(), constant_velocity(speed), "constant-velocity")
 
 
-def to_ego_frame(poses: np.ndarray, origin: np.ndarray) -> np.ndarray:
-    """(S, T, 3) global poses, (S, 3) the ego's global pose → (S, T, 3) in the ego frame."""
-    c, s = np.cos(origin[:, 2]), np.sin(origin[:, 2])
-    dx, dy = poses[..., 0] - origin[:, None, 0], poses[..., 1] - origin[:, None, 1]
-    return np.stack([c[:, None] * dx + s[:, None] * dy, -s[:, None] * dx + c[:, None] * dy,
-                     wrap_angle(poses[..., 2] - origin[:, None, 2])], axis=-1)
-
-
 def pdm_closed_submission(dataset: Dataset, tokens: list[str], metric: str = "pdms") -> Submission:
     """PDM-Closed's reference trajectory (from the metric cache) at NAVSIM's 8 poses, as its agent submits it."""
     version = metric_version(metric)
@@ -55,7 +47,7 @@ def pdm_closed_submission(dataset: Dataset, tokens: list[str], metric: str = "pd
                          filter=ds.field("scene_token").isin(tokens)).sort_by("scene_token")
     origin = list_array_to_numpy(table.column("ego_rear_axle"), (3,), f"{version.cache_table}.ego_rear_axle")
     closed = list_array_to_numpy(table.column("pdm_closed_poses"), (51, 3), f"{version.cache_table}.pdm_closed_poses")
-    return Submission(table.column("scene_token").to_pylist(), to_ego_frame(closed[:, CLOSED_STEPS], origin), "pdm-closed")
+    return Submission(table.column("scene_token").to_pylist(), absolute_to_relative(closed[:, CLOSED_STEPS], origin[:, None]), "pdm-closed")
 
 
 def oracle_submission(dataset: Dataset, tokens: list[str], generator: str, metric: str = "pdms") -> Submission:
