@@ -78,3 +78,17 @@ class JobInterrupted(BaseException):
     @property
     def exit_code(self) -> int:
         return 128 + self.signum  # 130 for SIGINT, 143 for SIGTERM, as a shell reports them
+
+
+class SubmissionError(ClearDataError):
+    """A submission that cannot be scored: names the file, the scene and the field (one line)."""
+
+    def __init__(self, path, message: str, scene: str | None = None, field: str | None = None, more: int = 0):
+        self.path, self.scene, self.field = str(path), scene, field
+        where = self.path
+        if scene is not None:
+            where += f": scene {scene}"
+        if field is not None:
+            where += f", field {field!r}"
+        tail = f" (and {more} more like it)" if more else ""
+        super().__init__(f"{where}: {message}{tail}")

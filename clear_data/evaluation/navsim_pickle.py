@@ -47,7 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
-from clear_data.evaluation.submission import HORIZON_S, INTERVAL_S, NUM_POSES, Submission, SubmissionError, checked_submission
+from clear_data.errors import SubmissionError
+from clear_data.evaluation.submission import HORIZON_S, INTERVAL_S, NUM_POSES, Submission, checked_submission
 from clear_data.labels.pickles import PROTO3, STOP, encode
 from clear_data.tables.files import atomic_write_bytes
 

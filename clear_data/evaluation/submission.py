@@ -18,7 +18,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from clear_data.errors import ClearDataError, ShapeError
+from clear_data.errors import ShapeError, SubmissionError
 from clear_data.pdm.scoring.candidates import Candidates
 from clear_data.tables.files import write_parquet
 from clear_data.tables.schema import load_schema
@@ -28,20 +28,6 @@ NUM_POSES = 8  # NAVSIM's default TrajectorySampling(time_horizon=4, interval_le
 INTERVAL_S = 0.5
 HORIZON_S = 4.0
 _POSES_TYPE = pa.list_(pa.list_(pa.float64()))
-
-
-class SubmissionError(ClearDataError):
-    """A submission that cannot be scored: names the file, the scene and the field (one line)."""
-
-    def __init__(self, path, message: str, scene: str | None = None, field: str | None = None, more: int = 0):
-        self.path, self.scene, self.field = str(path), scene, field
-        where = self.path
-        if scene is not None:
-            where += f": scene {scene}"
-        if field is not None:
-            where += f", field {field!r}"
-        tail = f" (and {more} more like it)" if more else ""
-        super().__init__(f"{where}: {message}{tail}")
 
 
 @dataclass(frozen=True)
