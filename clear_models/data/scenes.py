@@ -9,6 +9,7 @@ Held-out scenes are chosen by token hash (``clear_data.tables.splits``), the sam
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import pyarrow.dataset as ds
@@ -43,9 +44,12 @@ class SceneIndex:
     positives: np.ndarray  # (S, P, 8, 3) float32, zero-padded (P = 0 without the positives table)
     positives_mask: np.ndarray  # (S, P) bool
 
+    @cached_property
+    def _row_of(self) -> dict[str, int]:
+        return {t: i for i, t in enumerate(self.tokens)}
+
     def rows(self, tokens) -> np.ndarray:
-        lookup = {t: i for i, t in enumerate(self.tokens)}
-        return np.array([lookup[t] for t in tokens], dtype=np.int64)
+        return np.array([self._row_of[t] for t in tokens], dtype=np.int64)
 
     def heldout(self, fraction: float) -> np.ndarray:
         return heldout_mask(self.tokens, fraction)
