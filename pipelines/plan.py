@@ -182,12 +182,3 @@ def write_outputs(out: Path, plans: list[Plan], seconds: dict[str, float], batch
 
 def sidecar(out: Path, kind: str) -> Path:
     return Path(out).with_suffix(f".{kind}.parquet")
-
-
-def read_plan(out: Path) -> dict:
-    """The plan and latency tables of a submission, as python rows (the report reads them)."""
-    import pyarrow.parquet as pq
-
-    return {"plan": pq.read_table(sidecar(out, "plan")).to_pylist(),
-            "latency": {r["stage"]: r for r in pq.read_table(sidecar(out, "latency")).to_pylist()}}
-
