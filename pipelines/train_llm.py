@@ -26,6 +26,7 @@ from clear_data.qa.table import STAGE as QA_STAGE
 from clear_data.tables import Dataset, write_json
 from clear_models.llm.config import LlmConfig, from_settings
 from clear_models.llm.corpus import QaCorpus, load_qa_corpus
+from clear_models.llm.evaluate import HIT_M
 from clear_models.llm.model import build_model, describe, load_base, model_hash
 from clear_models.llm.report import ACCURACY_PNG, plot_accuracy
 from clear_models.llm.task import LlmTask, tokenizer_texts
@@ -89,7 +90,8 @@ def train_llm(job, dataset: Dataset, processes: Processes) -> tuple[TrainResult,
         lines.append(f"  {'type':<13} {'n':>4} {'model':>6} {'majority':>8} {'ppl':>6}")
         for t, r in reports.items():
             extra = (f"  plan ADE {r.plan_ade_m:.2f} m ({100 * r.plan_ade_share:.0f}% of answers hold 8 poses) vs "
-                     f"majority {r.majority_plan_ade_m:.2f} m" if r.plan_ade_m is not None else "")
+                     f"majority {r.majority_plan_ade_m:.2f} m; final pose within {HIT_M:g} m {r.plan_hit:.3f} vs "
+                     f"majority {r.majority_plan_hit:.3f}" if r.plan_ade_m is not None else "")
             lines.append(f"  {t:<13} {r.questions:>4} {r.exact:>6.3f} {r.majority:>8.3f} {r.perplexity:>6.2f}{extra}")
         lines.append(f"  figures: {job.run_dir / ACCURACY_PNG}, {job.run_dir / 'curves.png'}")
     return result, lines

@@ -8,7 +8,12 @@ byte-identical on rerun, redone for a new checkpoint, streamed by the loader."""
 from __future__ import annotations
 
 import json
+import math
 import shutil
+import tomllib
+from collections import Counter
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,8 +24,8 @@ from clear_data.errors import SchemaError  # noqa: E402
 from clear_data.qa.prompt import HEADER, PromptView, view_prompt  # noqa: E402
 from clear_data.tables import Dataset, load_schema  # noqa: E402
 from clear_models.llm.config import LlmConfig  # noqa: E402
-from clear_models.llm.corpus import load_qa_corpus  # noqa: E402
-from clear_models.llm.evaluate import greedy_answers  # noqa: E402
+from clear_models.llm.corpus import QaItem, balance_repeats, load_qa_corpus  # noqa: E402
+from clear_models.llm.evaluate import greedy_answers, score  # noqa: E402
 from clear_models.llm.model import build_model, load_base, model_hash, save_model  # noqa: E402
 from clear_models.llm.sequences import IGNORE_INDEX, encode_example, encode_examples  # noqa: E402
 from clear_models.llm.task import LlmTask, QaBatches, tokenizer_texts  # noqa: E402
@@ -28,6 +33,8 @@ from clear_models.llm.tokenizer import train_tokenizer  # noqa: E402
 from clear_models.train.distributed import Processes  # noqa: E402
 from pipelines.cli import main as cli  # noqa: E402
 from pipelines.qa import read_templates  # noqa: E402
+
+DEFAULTS = Path(__file__).resolve().parents[1] / "pipelines" / "configs" / "train_llm.toml"
 
 QUICK = """
 [data]
@@ -147,6 +154,46 @@ def test_task_loss_is_on_answer_tokens_only_and_falls(corpus, tokenizer):
     assert np.mean(losses[-2:]) < np.mean(losses[:2]) - 1.0, losses
 
 
+def _item(qa_type: str, value: str | None, k: int) -> QaItem:
+    return QaItem(f"{qa_type}-{k}", f"s{k}", qa_type if value is not None else "imported", "p", "q", "a", value)
+
+
+def test_rare_answers_are_repeated_towards_the_floor_in_training_only(corpus, tokenizer):
+    items = ([_item("vru", "no", k) for k in range(9)] + [_item("vru", "yes", 9)]
+             + [_item("plan", f"({k}.0, 0.0, 0.00)", k) for k in range(10)] + [_item("vru", None, 10)])
+    assert balance_repeats(items, 0.0, 4) == [1] * len(items)
+    assert balance_repeats(items, 0.3, 4) == [1] * 9 + [3] + [1] * 11  # 1 in 10 → 3 in 12; plan and imported never
+    assert balance_repeats(items, 0.9, 4)[9] == 4  # at most max_repeat
+    repeats = balance_repeats(corpus.train, 0.3, 4)
+    for qa_type in {it.qa_type for it in corpus.train} - {"plan", "imported"}:
+        rows = [(it.answer_value, r) for it, r in zip(corpus.train, repeats) if it.qa_type == qa_type]
+        share = Counter(v for v, _ in rows)
+        seen = Counter()
+        for v, r in rows:
+            seen[v] += r
+        for v in share:  # a rarer answer is never repeated less than a commoner one, nor one at the floor at all
+            assert all(dict(rows)[v] >= dict(rows)[w] for w in share if share[w] > share[v]), (qa_type, share)
+            assert dict(rows)[v] == 1 or share[v] / len(rows) < 0.3
+    config = replace(_config(), balance_floor=0.3)
+    task = LlmTask(build_model("tiny", tokenizer, seed=0), tokenizer, corpus, read_templates(None), config, 0, {})
+    assert len(task.examples) == sum(repeats) > len(corpus.train)
+    assert task.eval_items == LlmTask(task.model, tokenizer, corpus, read_templates(None), _config(), 0, {}).eval_items
+
+
+def test_plan_is_compared_by_displacement_and_final_pose_hits():
+    templates = read_templates(None)
+    moving = ", ".join(f"({2.0 * k:.1f}, 0.0, 0.00)" for k in range(1, 9))
+    still = ", ".join("(0.0, 0.0, 0.00)" for _ in range(8))
+    items = [QaItem(f"p{k}", f"s{k}", "plan", "p", "q", f"My plan: {v}.", v) for k, v in enumerate((moving, moving, still))]
+    near = moving.replace("(16.0, 0.0", "(17.5, 0.0")  # final pose 1.5 m off: a hit, not an exact match
+    answers = [f"My plan: {near}.", "I will go.", f"My plan: {still}."]
+    report = score(items, answers, np.ones(3), np.ones(3, dtype=np.int64), {"plan": still}, templates)["plan"]
+    assert (report.exact, report.majority) == (pytest.approx(1 / 3), pytest.approx(1 / 3))
+    assert report.plan_hit == pytest.approx(2 / 3) and report.majority_plan_hit == pytest.approx(1 / 3)
+    assert report.plan_ade_share == pytest.approx(2 / 3) and report.plan_ade_m == pytest.approx(1.5 / 8 / 2)
+    assert report.majority_plan_ade_m == pytest.approx(np.mean([9.0, 9.0, 0.0]))
+
+
 def test_batched_greedy_decoding_equals_one_prompt_at_a_time(tokenizer):
     model = build_model("tiny", tokenizer, seed=3).eval()
     prompts = [tokenizer(t, add_special_tokens=False)["input_ids"] for t in
@@ -173,8 +220,10 @@ def trained(qa_dataset, tmp_path_factory):
     return qa_dataset, run, base
 
 
-def test_train_llm_job_reports_exports_and_resumes_bit_identically(trained, capsys):
+def test_train_llm_job_reports_exports_and_resumes_bit_identically(trained, corpus, capsys):
     dataset, run, base = trained
+    data = tomllib.loads(DEFAULTS.read_text())["data"]
+    examples = sum(balance_repeats(corpus.train, data["balance_floor"], data["balance_max_repeat"]))  # the defaults balance
     assert (run / "model.safetensors").read_bytes() == (run.parent / "whole" / "model.safetensors").read_bytes()
     assert cli(base) == 0 and "already trained" in capsys.readouterr().out
     metrics = json.loads((run / "metrics.json").read_text())
@@ -182,7 +231,7 @@ def test_train_llm_job_reports_exports_and_resumes_bit_identically(trained, caps
     for t, r in metrics["per_type"].items():
         assert r["questions"] == 2 and 0 <= r["exact"] <= 1 and 0 <= r["majority"] <= 1 and r["perplexity"] > 1, (t, r)
         assert metrics["heldout"][f"heldout_exact_{t}"] == r["exact"]
-    assert metrics["corpus"]["train_scenes"] == 6 and metrics["steps"] == 12
+    assert metrics["corpus"]["train_scenes"] == 6 and metrics["steps"] == 2 * math.ceil(examples / 8)
     assert metrics["heldout"]["heldout_ppl"] > 1 and 0 <= metrics["heldout"]["heldout_unparsed"] <= 1
     for name in ("qa_accuracy.png", "curves.png", "train_log.parquet", "tokenizer/tokenizer.json", "llm.json"):
         assert (run / name).is_file(), name

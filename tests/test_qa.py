@@ -17,6 +17,7 @@ import shapely
 
 from clear_data.errors import ConfigError
 from clear_data.qa import QA_TYPES, load_templates, parse_answer, scene_prompts
+from clear_data.qa.config import QaConfig
 from clear_data.tables import Dataset
 from pipelines.qa import DEFAULT_TEMPLATES, QaJobConfig, run
 
@@ -78,10 +79,11 @@ def _reference(dataset: Dataset) -> dict[str, dict]:
         lead, vrus = [], []
         for a in boxes[token]:
             si, di = _place(a["box"][:2], dense, s)
+            where = (a["category"], *a["box"][:2])
             if a["category"] == "vehicle" and di <= 2.0 and si > FRONT and si - a["box"][3] / 2 - FRONT <= 60.0:
-                lead.append((max(si - a["box"][3] / 2 - FRONT, 0.0), np.hypot(*a["velocity"][:2])))
+                lead.append((max(si - a["box"][3] / 2 - FRONT, 0.0), np.hypot(*a["velocity"][:2]), where))
             if a["category"] in ("pedestrian", "bicycle") and di <= 5.0 and 0 < si - FRONT <= 40.0:
-                vrus.append((si - FRONT, a["category"], di))
+                vrus.append((si - FRONT, a["category"], di, where))
         route = [(rid, blocks[(loc, rid)], False) if (loc, rid) in blocks else (rid, rbcs[(loc, rid)][0], True)
                  for rid in sc["roadblock_ids"] if (loc, rid) in blocks or (loc, rid) in rbcs]
         inside = [i for i, r in enumerate(route) if r[1].contains(ego)]
@@ -124,6 +126,12 @@ def _influential(ref):
     return min(cands) if cands else None
 
 
+def _listed(category, x, y) -> str:
+    """How the prompt's object list writes a box: ``category (x, y, `` at 0.1 m."""
+    one = lambda v: "0.0" if f"{v:.1f}" == "-0.0" else f"{v:.1f}"  # noqa: E731
+    return f"{category} ({one(x)}, {one(y)}, "
+
+
 def test_every_generated_answer_agrees_with_the_tables(qa_dataset):
     ref = _reference(qa_dataset)
     rows = qa_dataset.read("qa").to_pylist()
@@ -140,10 +148,12 @@ def test_every_generated_answer_agrees_with_the_tables(qa_dataset):
             assert v == signal and (n == [] if signal == "none" else close(n[0], j[1])), where
         elif r["qa_type"] == "lead_vehicle":
             assert v == ("yes" if f["lead"] else "no"), where
+            assert not f["lead"] or _listed(*f["lead"][2]) in r["prompt"], f"{where}: the lead is not in the prompt"
             assert not f["lead"] or (close(n[0], f["lead"][0]) and close(n[1], f["lead"][1])), where
         elif r["qa_type"] == "vru":
             assert v == ("yes" if f["vrus"] else "no"), where
             assert not f["vrus"] or (n[0] == len(f["vrus"]) and close(n[1], f["vrus"][0][0])), where
+            assert all(_listed(*u[3]) in r["prompt"] for u in f["vrus"]), f"{where}: a road user is not in the prompt"
         elif r["qa_type"] == "influential":
             expect = _influential(f)
             assert v == (expect[2] if expect else "none") and (not expect or close(n[0], expect[0])), where
@@ -174,8 +184,9 @@ def test_answers_read_back_and_prompts_hold_no_answer(qa_dataset):
     agents = defaultdict(list)
     for a in qa_dataset.read("agents", columns=["frame_token", "category", "box"]).to_pylist():
         agents[a["frame_token"]].append((np.hypot(*a["box"][:2]), a["category"], a["box"][0], a["box"][1]))
+    config = QaConfig()
     for token, (prompt,) in by_scene.items():  # the objects line lists the nearest boxes of the current frame
-        near = sorted(a for a in agents[token] if a[0] <= 50.0)[:10]
+        near = sorted(a for a in agents[token] if a[0] <= config.objects_radius_m)[:config.max_objects]
         listed = prompt.split("Objects (category, x, y, speed m/s): ")[1].rstrip(".")
         assert listed == "none" if not near else [o.split(" (")[0] for o in listed.split("; ")] == [a[1] for a in near]
         if near:

@@ -27,6 +27,8 @@ class LlmConfig:
     imported: bool = True  # train on imported ReCogDrive turns too (never evaluated: no grounded value)
     max_train_scenes: int = 0  # > 0: train on the first that many training scenes only (quick runs, tests)
     bucket_tokens: int = 8  # length-bucket width of the training batches (see task.QaBatches)
+    balance_floor: float = 0.0  # rare answers of a type repeated to about this share (corpus.balance_repeats; 0: off)
+    balance_max_repeat: int = 4  # … at most this many times per epoch
     eval_per_type: int = 64  # held-out questions per type in each evaluation (0: all)
     eval_batch_size: int = 32
 
@@ -36,6 +38,9 @@ class LlmConfig:
         if self.max_length < 32 or self.vocab_size < 259 or self.bucket_tokens < 1 or self.eval_batch_size < 1:
             raise ConfigError(f"llm: max_length >= 32, vocab_size >= 259, bucket_tokens and eval_batch_size >= 1; got "
                               f"{self.max_length}, {self.vocab_size}, {self.bucket_tokens}, {self.eval_batch_size}")
+        if not 0.0 <= self.balance_floor < 1.0 or self.balance_max_repeat < 1:
+            raise ConfigError(f"llm: balance_floor in [0, 1) and balance_max_repeat >= 1; got {self.balance_floor}, "
+                              f"{self.balance_max_repeat}")
         if self.eval_per_type < 0 or self.max_train_scenes < 0:
             raise ConfigError(f"llm: eval_per_type and max_train_scenes must be >= 0, got {self.eval_per_type}, "
                               f"{self.max_train_scenes}")
@@ -49,8 +54,8 @@ def from_settings(settings: dict) -> LlmConfig:
     """``[model]``, ``[data]``, ``[eval]`` of a train_llm settings dict → :class:`LlmConfig`."""
     model, data, evaluation = (dict(settings.get(k, {})) for k in ("model", "data", "eval"))
     known_model = {"preset", "base", "vocab_size", "system", "max_length"}
-    known_data = {"heldout_fraction", "imported", "max_train_scenes", "bucket_tokens", "header", "objects_behind", "max_objects",
-                  "templates"}  # templates: read by the job
+    known_data = {"heldout_fraction", "imported", "max_train_scenes", "bucket_tokens", "balance_floor", "balance_max_repeat",
+                  "header", "objects_behind", "max_objects", "templates"}  # templates: read by the job
     known_eval = {"per_type", "batch_size"}
     for name, section, known in (("model", model, known_model), ("data", data, known_data), ("eval", evaluation, known_eval)):
         unknown = set(section) - known
@@ -62,4 +67,5 @@ def from_settings(settings: dict) -> LlmConfig:
     return LlmConfig(model.get("preset", "tiny"), str(base) if base else None, model.get("vocab_size", 2048),
                      model.get("system", False), model.get("max_length", 768), view, data.get("heldout_fraction", 0.1),
                      data.get("imported", True), data.get("max_train_scenes", 0), data.get("bucket_tokens", 8),
-                     evaluation.get("per_type", 64), evaluation.get("batch_size", 32))
+                     data.get("balance_floor", 0.0), data.get("balance_max_repeat", 4), evaluation.get("per_type", 64),
+                     evaluation.get("batch_size", 32))

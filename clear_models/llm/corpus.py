@@ -9,11 +9,20 @@ gives the same corpus.
 
 The majority-answer baseline of a question type is its most frequent ``answer_value`` among the
 *training* rows (ties: the smaller value), the answer a model that ignores the scene would give.
+
+**Class balance.** Some grounded answers are rare (a road user near the path: about one scene in
+eleven), and a small model trained on the natural mix learns to always give the common one — on
+held-out scenes it then only ties the majority baseline. :func:`balance_repeats` repeats the
+training rows of a rare ``answer_value`` within its question type each epoch (``floor`` / share
+times, rounded, at most ``max_repeat``), so that answer makes up about ``floor`` of that type's
+rows. Only the training rows are repeated; the held-out questions and the majority baseline keep
+the natural mix. ``plan`` (a continuous answer, nearly every value distinct) is never repeated.
 """
 
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import pyarrow.compute as pc
@@ -58,6 +67,20 @@ def majority_answers(items) -> dict[str, str]:
         if item.answer_value is not None:
             counts.setdefault(item.qa_type, Counter())[item.answer_value] += 1
     return {t: min(c.items(), key=lambda kv: (-kv[1], kv[0]))[0] for t, c in sorted(counts.items())}
+
+
+def balance_repeats(items: Sequence[QaItem], floor: float, max_repeat: int) -> list[int]:
+    """Times each item is seen per epoch (see the module docstring): 1 unless its ``answer_value`` is rarer than
+    ``floor`` within its question type; ``floor`` 0 turns balancing off."""
+    if floor <= 0:
+        return [1] * len(items)
+    counts: dict[str, Counter] = {}
+    for item in items:
+        if item.answer_value is not None and item.qa_type != "plan":
+            counts.setdefault(item.qa_type, Counter())[item.answer_value] += 1
+    repeat = {(t, v): min(max_repeat, max(1, round(floor * sum(c.values()) / n)))
+              for t, c in counts.items() for v, n in c.items()}
+    return [repeat.get((it.qa_type, it.answer_value), 1) for it in items]
 
 
 def load_qa_corpus(dataset: Dataset, view: PromptView = PromptView(), heldout_fraction: float = 0.1,

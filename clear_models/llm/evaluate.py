@@ -9,7 +9,13 @@ and the majority-answer baseline on the same questions.
   (counted apart as *unparsed*). ``plan`` also gets the average displacement (m, x/y over the 8
   waypoints) against the reference of every answer holding at least 8 well-formed ``(x, y,
   heading)`` triples (its first 8, even when the text around them matches no template), the share
-  of answers that do, and the majority plan's displacement on all rows.
+  of answers that do, and the majority plan's displacement on all rows; and the *hit rate*, the
+  share of plans whose final pose lies within ``HIT_M`` = 2 m of the reference's (one minus the
+  miss rate of motion forecasting; an answer without 8 poses misses), the majority plan's too.
+  Exact match of 24 rounded numbers is a degenerate measure for a continuous answer: only a plan
+  that stays where it is can be matched digit for digit, so no model exceeds the share of
+  stationary scenes, which is also the majority plan's score. The hit rate and the displacement
+  are the plan's comparison with the baseline.
 * **Perplexity**: exp of the mean negative log-likelihood of the reference answer tokens (the
   answer and its closing ``<|im_end|>``, teacher-forced), per type and over all tokens.
 * **Majority baseline**: the training split's most frequent ``answer_value`` of the type,
@@ -37,6 +43,7 @@ from clear_models.llm.sequences import IGNORE_INDEX, Example, collate
 from clear_models.llm.tokenizer import IM_END
 
 PLAN = "plan"
+HIT_M = 2.0  # a plan hits when its final pose is this close to the reference's (m)
 _TRIPLE = re.compile(rf"\(({NUMBER}), ({NUMBER}), ({NUMBER})\)")
 
 
@@ -110,12 +117,24 @@ def plan_numbers(text: str, poses: int = 8) -> list[float] | None:
     return [float(v) for triple in found[:poses] for v in triple] if len(found) >= poses else None
 
 
-def plan_ade(text_numbers: Sequence[float], truth: Sequence[float]) -> float | None:
-    """Mean x/y displacement (m) of two 8-pose plans given as flat numbers; None unless both have 8 poses."""
+def plan_displacement(text_numbers: Sequence[float], truth: Sequence[float]) -> np.ndarray | None:
+    """x/y displacement (m) of each pose of two plans given as flat numbers; None unless their sizes agree.  (P,)"""
     a, b = np.asarray(text_numbers, dtype=float), np.asarray(truth, dtype=float)
     if a.size != b.size or a.size % 3 or not a.size:
         return None
-    return float(np.linalg.norm(a.reshape(-1, 3)[:, :2] - b.reshape(-1, 3)[:, :2], axis=1).mean())
+    return np.linalg.norm(a.reshape(-1, 3)[:, :2] - b.reshape(-1, 3)[:, :2], axis=1)
+
+
+def plan_ade(text_numbers: Sequence[float], truth: Sequence[float]) -> float | None:
+    """Mean x/y displacement (m) of two 8-pose plans given as flat numbers; None unless both have 8 poses."""
+    d = plan_displacement(text_numbers, truth)
+    return None if d is None else float(d.mean())
+
+
+def plan_hit(text_numbers: Sequence[float] | None, truth: Sequence[float]) -> bool:
+    """The plan's final pose lies within ``HIT_M`` of the reference's (False without a comparable plan)."""
+    d = None if text_numbers is None else plan_displacement(text_numbers, truth)
+    return d is not None and bool(d[-1] <= HIT_M)
 
 
 @dataclass(frozen=True)
@@ -131,6 +150,8 @@ class TypeReport:
     plan_ade_m: float | None = None  # plan: average displacement of the answers holding 8 poses
     plan_ade_share: float | None = None  # … the share of answers that do
     majority_plan_ade_m: float | None = None
+    plan_hit: float | None = None  # plan: share of final poses within HIT_M of the reference's
+    majority_plan_hit: float | None = None
 
 
 def score(items: Sequence[QaItem], answers: Sequence[str], nll: np.ndarray, count: np.ndarray, majority: dict[str, str],
@@ -145,16 +166,19 @@ def score(items: Sequence[QaItem], answers: Sequence[str], nll: np.ndarray, coun
         exact = [p is not None and p.value == items[i].answer_value for p, i in zip(parsed, rows)]
         base = majority.get(qa_type, "")
         tokens = int(count[rows].sum())
-        ade = share = majority_ade = None
+        ade = share = majority_ade = hit = majority_hit = None
         if qa_type == PLAN:
             poses = [plan_numbers(answers[i]) for i in rows]
-            own = [plan_ade(p, numbers_in(items[i].answer_value)) for p, i in zip(poses, rows) if p is not None]
+            truth = [numbers_in(items[i].answer_value) for i in rows]
+            own = [plan_ade(p, t) for p, t in zip(poses, truth) if p is not None]
             ade, share = (float(np.mean(own)) if own else None), len(own) / len(rows)
-            majority_ade = float(np.mean([plan_ade(numbers_in(base), numbers_in(items[i].answer_value)) for i in rows]))
+            majority_ade = float(np.mean([plan_ade(numbers_in(base), t) for t in truth]))
+            hit = float(np.mean([plan_hit(p, t) for p, t in zip(poses, truth)]))
+            majority_hit = float(np.mean([plan_hit(numbers_in(base), t) for t in truth]))
         reports[qa_type] = TypeReport(
             qa_type, len(rows), float(np.mean(exact)), float(np.mean([items[i].answer_value == base for i in rows])), base,
             float(np.mean([p is None for p in parsed])), math.exp(nll[rows].sum() / max(tokens, 1)), tokens, ade, share,
-            majority_ade)
+            majority_ade, hit, majority_hit)
     return reports
 
 
@@ -169,4 +193,6 @@ def flat_metrics(reports: dict[str, TypeReport], nll: np.ndarray, count: np.ndar
     plan = reports.get(PLAN)
     if plan is not None and plan.plan_ade_m is not None:
         out["heldout_plan_ade_m"] = plan.plan_ade_m
+    if plan is not None:
+        out["heldout_plan_hit"] = plan.plan_hit
     return out

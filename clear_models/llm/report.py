@@ -1,5 +1,5 @@
 """What a reader looks at after the LLM trains: held-out exact match per question type beside the
-majority-answer baseline (``qa_accuracy.png``)."""
+majority-answer baseline (``qa_accuracy.png``; the plan's tick adds its final-pose hit rate)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,16 @@ from pathlib import Path
 
 import numpy as np
 
-from clear_models.llm.evaluate import TypeReport
+from clear_models.llm.evaluate import HIT_M, TypeReport
 
 ACCURACY_PNG = "qa_accuracy.png"
+
+
+def _tick(r: TypeReport) -> str:
+    text = f"{r.qa_type}\n(n={r.questions}, ppl {r.perplexity:.2f})"
+    if r.plan_hit is not None:  # exact match is degenerate for a plan: show the final-pose hit rate too
+        text += f"\nfinal pose ≤ {HIT_M:g} m:\n{r.plan_hit:.2f} vs {r.majority_plan_hit:.2f}"
+    return text
 
 
 def plot_accuracy(run_dir: Path, reports: dict[str, TypeReport], title: str) -> Path:
@@ -28,7 +35,7 @@ def plot_accuracy(run_dir: Path, reports: dict[str, TypeReport], title: str) -> 
     for i, n in enumerate(names):
         ax.text(x[i] - 0.2, model[i] + 0.01, f"{model[i]:.2f}", ha="center", fontsize=7)
         ax.text(x[i] + 0.2, base[i] + 0.01, f"{base[i]:.2f}", ha="center", fontsize=7)
-    ax.set_xticks(x, [f"{n}\n(n={reports[n].questions}, ppl {reports[n].perplexity:.2f})" for n in names], fontsize=7)
+    ax.set_xticks(x, [_tick(reports[n]) for n in names], fontsize=7)
     ax.set_ylim(0, 1.25)
     ax.set_ylabel("held-out accuracy")
     ax.set_title(title, fontsize=9)

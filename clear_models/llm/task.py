@@ -31,7 +31,7 @@ from clear_data.errors import ShapeError
 from clear_data.qa import PROMPT_VERSION, Templates
 from clear_data.tables import write_json
 from clear_models.llm.config import LlmConfig
-from clear_models.llm.corpus import QaCorpus, QaItem
+from clear_models.llm.corpus import QaCorpus, QaItem, balance_repeats
 from clear_models.llm.evaluate import (
     TypeReport,
     answer_logits,
@@ -108,11 +108,13 @@ class LlmTask:
         self.generator = None
         ids = special_ids(tokenizer)
         self.pad_id, self.eos_id = ids["pad"], ids["eos"]
-        self.examples = encode(tokenizer, list(corpus.train), config)
+        encoded = encode(tokenizer, list(corpus.train), config)
+        repeats = balance_repeats(corpus.train, config.balance_floor, config.balance_max_repeat)
+        self.examples = [ex for ex, r in zip(encoded, repeats) for _ in range(r)]  # rare answers repeated (corpus.py)
         self.eval_items = eval_subset(corpus.heldout, config.eval_per_type, seed)
         self.eval_examples = encode(tokenizer, self.eval_items, config)
         longest: dict[str, int] = {}
-        for it, ex in zip(corpus.train, self.examples):
+        for it, ex in zip(corpus.train, encoded):
             longest[it.qa_type] = max(longest.get(it.qa_type, 0), sum(1 for v in ex.labels if v >= 0))
         self.max_new_tokens = {t: n + 8 for t, n in longest.items()}  # the longest training answer + a margin
         self.last_reports: dict[str, TypeReport] | None = None
