@@ -168,9 +168,6 @@ def test_rare_answers_are_repeated_towards_the_floor_in_training_only(corpus, to
     for qa_type in {it.qa_type for it in corpus.train} - {"plan", "imported"}:
         rows = [(it.answer_value, r) for it, r in zip(corpus.train, repeats) if it.qa_type == qa_type]
         share = Counter(v for v, _ in rows)
-        seen = Counter()
-        for v, r in rows:
-            seen[v] += r
         for v in share:  # a rarer answer is never repeated less than a commoner one, nor one at the floor at all
             assert all(dict(rows)[v] >= dict(rows)[w] for w in share if share[w] > share[v]), (qa_type, share)
             assert dict(rows)[v] == 1 or share[v] / len(rows) < 0.3
