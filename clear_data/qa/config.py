@@ -9,8 +9,8 @@ The prompt must be able to show what the questions ask about: its object radius 
 farthest lead vehicle and road user a question can name (a lead's centre lies up to
 ``lead_horizon_m`` + the ego's front overhang + half its length away), and ``max_objects`` is
 large enough that the nearest-first cut rarely drops one. A radius shorter than the horizons is
-refused; with the earlier 50 m / 10 objects, two thirds of the road users near the path were
-missing from their scene's prompt, and no model could answer the question.
+refused; with the earlier 50 m / 10 objects, 106 of the 239 scenes with a road user near the path
+(1,512-scene synth world) listed none of them in their prompt, and no model could answer.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ The majority-answer baseline of a question type is its most frequent ``answer_va
 *training* rows (ties: the smaller value), the answer a model that ignores the scene would give.
 
 **Class balance.** Some grounded answers are rare (a road user near the path: about one scene in
-eleven), and a small model trained on the natural mix learns to always give the common one — on
+six), and a small model trained on the natural mix learns to always give the common one — on
 held-out scenes it then only ties the majority baseline. :func:`balance_repeats` repeats the
 training rows of a rare ``answer_value`` within its question type each epoch (``floor`` / share
 times, rounded, at most ``max_repeat``), so that answer makes up about ``floor`` of that type's
