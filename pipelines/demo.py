@@ -40,7 +40,7 @@ class DemoConfig:
 
 DEMO_EPOCHS = {"vae": 30, "decoder": 40, "llm": 1, "scheduler": 30, "scorer": 8}
 DEMO_PRESETS = {"vae": "small", "decoder": "small", "llm": "tiny", "scheduler": "tiny", "scorer": "tiny"}
-DEMO_BATCH = {"vae": 128, "decoder": 16, "llm": 16, "scheduler": 16, "scorer": 8}
+DEMO_BATCH = {"vae": 128, "decoder": 16, "llm": 2, "scheduler": 16, "scorer": 8}  # llm: scenes (share_prompt)
 
 
 def _train(dataset: Path, model: str, config: DemoConfig, name: str = "default", **sections) -> None:

@@ -70,8 +70,10 @@ def train_llm(job, dataset: Dataset, processes: Processes) -> tuple[TrainResult,
     task = LlmTask(model, tokenizer, corpus, templates, config, job.train.seed, origin)
     sizes = describe(model)
     lengths = sorted(len(e) for e in task.examples)
+    units = (f"{len(task.units):,} scenes sharing their prompt" if task.units is not None
+             else f"{len(task.examples):,} QA pairs (no prompt sharing)")
     lines = [f"  qa: {corpus.counts()}; {sizes['parameters']:,} parameters, vocabulary {sizes['vocab_size']}; "
-             f"tokens per example median {lengths[len(lengths) // 2]}, max {lengths[-1]}"]
+             f"tokens per example median {lengths[len(lengths) // 2]}, max {lengths[-1]}; batch units: {units}"]
     result = train(task, job.train, job.run_dir, job.run, processes, progress=job.progress)
     if result.finished and processes.is_main:
         if task.last_reports is None:  # resumed after the last evaluation: score the exported model again

@@ -11,7 +11,7 @@ torch = pytest.importorskip("torch")
 
 from clear_models.llm.hidden import extract_hidden  # noqa: E402
 from clear_models.llm.model import build_model, load_base, model_hash, save_model  # noqa: E402
-from clear_models.llm.sequences import IGNORE_INDEX, answer_tokens, collate, encode_example, length_batches  # noqa: E402
+from clear_models.llm.sequences import IGNORE_INDEX, answer_tokens, collate, encode_example  # noqa: E402
 from clear_models.llm.tokenizer import IM_END, chat_completion, chat_prefix, load_tokenizer, train_tokenizer  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -56,6 +56,10 @@ def test_answer_only_loss_mask(qa_rows, tokenizer):
     assert tokenizer.decode(answer) == row["answer"] + IM_END and answer == list(ex.input_ids[len(prefix):])
     short = encode_example(tokenizer, row["prompt"], row["question"], row["answer"], max_length=len(answer) + 5)
     assert short.truncated and len(short) == len(answer) + 5 and [v for v in short.labels if v != IGNORE_INDEX] == answer
+    roomy = encode_example(tokenizer, row["prompt"], row["question"], row["answer"], max_length=len(ex) + 1)
+    assert roomy == ex  # a prompt that fits is kept whole …
+    cut = encode_example(tokenizer, row["prompt"], row["question"], row["answer"], max_length=len(ex) - 3)
+    assert cut.truncated and cut.input_ids == ex.input_ids[3:]  # … one that does not loses just its first tokens
     other = encode_example(tokenizer, qa_rows[0]["prompt"], "Q?", "No.")
     batch = collate([ex, other], tokenizer.pad_token_id)
     assert batch["input_ids"].shape == batch["labels"].shape == batch["attention_mask"].shape == (2, len(ex))
@@ -67,8 +71,6 @@ def test_answer_only_loss_mask(qa_rows, tokenizer):
     manual = torch.nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), labels.reshape(-1), ignore_index=-100)
     assert torch.allclose(out.loss, manual, atol=1e-5)
     assert answer_tokens(batch) == len(answer) + len([v for v in other.labels if v != IGNORE_INDEX])
-    batches = length_batches([len(ex), len(other), 3, 9], batch_size=2, seed=0)
-    assert sorted(i for b in batches for i in b) == [0, 1, 2, 3] and length_batches([5, 1], 2, 0) == [[1, 0]]
 
 
 def test_hidden_state_shapes_and_padding(qa_rows, tokenizer):

@@ -20,15 +20,15 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from clear_data.errors import SchemaError  # noqa: E402
+from clear_data.errors import ConfigError, SchemaError  # noqa: E402
 from clear_data.qa.prompt import HEADER, PromptView, view_prompt  # noqa: E402
 from clear_data.tables import Dataset, load_schema  # noqa: E402
 from clear_models.llm.config import LlmConfig  # noqa: E402
 from clear_models.llm.corpus import QaItem, balance_repeats, load_qa_corpus  # noqa: E402
 from clear_models.llm.evaluate import greedy_answers, score  # noqa: E402
 from clear_models.llm.model import build_model, load_base, model_hash, save_model  # noqa: E402
-from clear_models.llm.sequences import IGNORE_INDEX, encode_example, encode_examples  # noqa: E402
-from clear_models.llm.task import LlmTask, QaBatches, tokenizer_texts  # noqa: E402
+from clear_models.llm.sequences import IGNORE_INDEX, collate, encode_example, encode_examples  # noqa: E402
+from clear_models.llm.task import LlmTask, QaBatches, prompt_units, tokenizer_texts  # noqa: E402
 from clear_models.llm.tokenizer import train_tokenizer  # noqa: E402
 from clear_models.train.distributed import Processes  # noqa: E402
 from pipelines.cli import main as cli  # noqa: E402
@@ -154,6 +154,32 @@ def test_task_loss_is_on_answer_tokens_only_and_falls(corpus, tokenizer):
     assert np.mean(losses[-2:]) < np.mean(losses[:2]) - 1.0, losses
 
 
+def test_a_shared_prompt_gives_the_loss_and_gradients_of_the_full_examples(corpus, tokenizer):
+    config = replace(_config(), share_prompt=True, balance_floor=0.3)
+    model = build_model("tiny", tokenizer, seed=0)
+    task = LlmTask(model, tokenizer, corpus, read_templates(None), config, 0, {"preset": "tiny"})
+    assert task.units is not None and len(task.units) == corpus.train_scenes  # one unit per scene, repeats inside
+    assert sorted(i for u in task.units for i in u) == list(range(len(task.examples)))
+    batches = task.batches(Processes(), 2)
+    assert len(batches) == 3
+    shared = next(iter(batches))
+    index = [i for u in batches.plan()[0] for i in task.units[u]]
+    full = collate([task.examples[i] for i in index], task.pad_id)
+    assert shared["input_ids"].numel() + shared["prefix_ids"].numel() < full["input_ids"].numel() / 3
+    losses, grads = [], []
+    for batch in (shared, full):
+        model.zero_grad(set_to_none=True)
+        loss, _ = task.loss(model, batch)
+        loss.backward()
+        losses.append(loss.detach())
+        grads.append(torch.cat([p.grad.flatten() for p in model.parameters()]))
+    assert torch.allclose(losses[0], losses[1], atol=1e-5), losses
+    assert torch.allclose(grads[0], grads[1], atol=1e-5, rtol=1e-4)
+    hybrid = LlmTask(build_model("tiny-hybrid", tokenizer, seed=0), tokenizer, corpus, read_templates(None), config, 0, {})
+    assert hybrid.units is None  # linear-attention layers: one pair per unit (evaluate.shares_prompts)
+    assert prompt_units([encode_example(tokenizer, "p", "q", "a", 3, None)], ["p"]) is None  # no prompt left to share
+
+
 def _item(qa_type: str, value: str | None, k: int) -> QaItem:
     return QaItem(f"{qa_type}-{k}", f"s{k}", qa_type if value is not None else "imported", "p", "q", "a", value)
 
@@ -164,6 +190,10 @@ def test_rare_answers_are_repeated_towards_the_floor_in_training_only(corpus, to
     assert balance_repeats(items, 0.0, 4) == [1] * len(items)
     assert balance_repeats(items, 0.3, 4) == [1] * 9 + [3] + [1] * 11  # 1 in 10 → 3 in 12; plan and imported never
     assert balance_repeats(items, 0.9, 4)[9] == 4  # at most max_repeat
+    assert balance_repeats(items, 0.3, 4, {"vru": 2}) == [2] * 9 + [6] + [1] * 11  # a type's weight, both answers
+    assert balance_repeats(items, 0.0, 4, {"vru": 2}) == [2] * 10 + [1] * 11
+    with pytest.raises(ConfigError):
+        LlmConfig(type_repeats=(("vrus", 2),))
     repeats = balance_repeats(corpus.train, 0.3, 4)
     for qa_type in {it.qa_type for it in corpus.train} - {"plan", "imported"}:
         rows = [(it.answer_value, r) for it, r in zip(corpus.train, repeats) if it.qa_type == qa_type]
@@ -207,7 +237,7 @@ def trained(qa_dataset, tmp_path_factory):
     through (``whole``)."""
     config = tmp_path_factory.mktemp("llm_config") / "quick.toml"
     config.write_text(QUICK)
-    base = ["train", "llm", "--dataset", str(qa_dataset.root), "--preset", "tiny", "--epochs", "2", "--batch-size", "8",
+    base = ["train", "llm", "--dataset", str(qa_dataset.root), "--preset", "tiny", "--epochs", "2", "--batch-size", "2",
             "--config", str(config)]
     assert cli(base + ["--max-steps", "3"]) == 0
     run = qa_dataset.root / "models" / "llm" / "default"
@@ -219,8 +249,8 @@ def trained(qa_dataset, tmp_path_factory):
 
 def test_train_llm_job_reports_exports_and_resumes_bit_identically(trained, corpus, capsys):
     dataset, run, base = trained
-    data = tomllib.loads(DEFAULTS.read_text())["data"]
-    examples = sum(balance_repeats(corpus.train, data["balance_floor"], data["balance_max_repeat"]))  # the defaults balance
+    assert tomllib.loads(DEFAULTS.read_text())["data"]["share_prompt"]  # the defaults: a unit is a scene
+    units = len({it.prompt for it in corpus.train})
     assert (run / "model.safetensors").read_bytes() == (run.parent / "whole" / "model.safetensors").read_bytes()
     assert cli(base) == 0 and "already trained" in capsys.readouterr().out
     metrics = json.loads((run / "metrics.json").read_text())
@@ -228,7 +258,7 @@ def test_train_llm_job_reports_exports_and_resumes_bit_identically(trained, corp
     for t, r in metrics["per_type"].items():
         assert r["questions"] == 2 and 0 <= r["exact"] <= 1 and 0 <= r["majority"] <= 1 and r["perplexity"] > 1, (t, r)
         assert metrics["heldout"][f"heldout_exact_{t}"] == r["exact"]
-    assert metrics["corpus"]["train_scenes"] == 6 and metrics["steps"] == 2 * math.ceil(examples / 8)
+    assert metrics["corpus"]["train_scenes"] == 6 and metrics["steps"] == 2 * math.ceil(units / 2)
     assert metrics["heldout"]["heldout_ppl"] > 1 and 0 <= metrics["heldout"]["heldout_unparsed"] <= 1
     for name in ("qa_accuracy.png", "curves.png", "train_log.parquet", "tokenizer/tokenizer.json", "llm.json"):
         assert (run / name).is_file(), name
@@ -236,6 +266,7 @@ def test_train_llm_job_reports_exports_and_resumes_bit_identically(trained, corp
     record = json.loads((run / "llm.json").read_text())
     assert model_hash(model) == record["hash"] == metrics["model"]["hash"]
     assert record["config"]["view"] == {"header": False, "objects_behind": False, "max_objects": None}
+    assert record["shared_prompt"] is True
     assert tokenizer("Go.")["input_ids"] == load_base(run.parent / "whole")[1]("Go.")["input_ids"]
     assert cli(["sql", "--dataset", str(dataset.root), "SELECT count(*) FROM train_log WHERE model = 'llm'"]) == 0
 

@@ -7,7 +7,8 @@ models and tokenizers load from local directories only, nothing is ever download
   the ChatML formatting every sequence uses;
 * :mod:`.model` — tiny Qwen 3.5 presets built from a config in code; a real checkpoint
   (``--base DIR``, the vision-language one's text tower included) loaded from a directory;
-* :mod:`.sequences` — QA pairs → token ids with answer-only labels, padded batches;
+* :mod:`.sequences` — QA pairs → token ids with answer-only labels, padded batches, and batches
+  whose pairs share one encoding of their scene prompt;
 * :mod:`.hidden` — hidden states of chosen layers for the last K prompt tokens (or all), float16;
 * :mod:`.config`, :mod:`.corpus`, :mod:`.task`, :mod:`.evaluate`, :mod:`.report` — full fine-tuning on
   the ``qa`` table with the shared loop (``clear-data train llm``): held-out split, answer-only loss,

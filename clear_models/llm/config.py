@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from clear_data.errors import ConfigError
+from clear_data.qa import QA_TYPES
 from clear_data.qa.prompt import PromptView
 from clear_models.llm.model import PRESETS
 
@@ -27,8 +28,10 @@ class LlmConfig:
     imported: bool = True  # train on imported ReCogDrive turns too (never evaluated: no grounded value)
     max_train_scenes: int = 0  # > 0: train on the first that many training scenes only (quick runs, tests)
     bucket_tokens: int = 8  # length-bucket width of the training batches (see task.QaBatches)
+    share_prompt: bool = False  # a batch unit is a scene: its pairs encoded after one shared prompt (task.QaBatches)
     balance_floor: float = 0.0  # rare answers of a type repeated to about this share (corpus.balance_repeats; 0: off)
     balance_max_repeat: int = 4  # … at most this many times per epoch
+    type_repeats: tuple[tuple[str, int], ...] = ()  # (question type, n): its training rows seen n times per epoch
     eval_per_type: int = 64  # held-out questions per type in each evaluation (0: all)
     eval_batch_size: int = 32
 
@@ -41,6 +44,9 @@ class LlmConfig:
         if not 0.0 <= self.balance_floor < 1.0 or self.balance_max_repeat < 1:
             raise ConfigError(f"llm: balance_floor in [0, 1) and balance_max_repeat >= 1; got {self.balance_floor}, "
                               f"{self.balance_max_repeat}")
+        if any(t not in QA_TYPES or not isinstance(n, int) or n < 1 for t, n in self.type_repeats):
+            raise ConfigError(f"llm: type_repeats maps question types ({', '.join(QA_TYPES)}) to integers >= 1, got "
+                              f"{dict(self.type_repeats)}")
         if self.eval_per_type < 0 or self.max_train_scenes < 0:
             raise ConfigError(f"llm: eval_per_type and max_train_scenes must be >= 0, got {self.eval_per_type}, "
                               f"{self.max_train_scenes}")
@@ -54,8 +60,8 @@ def from_settings(settings: dict) -> LlmConfig:
     """``[model]``, ``[data]``, ``[eval]`` of a train_llm settings dict → :class:`LlmConfig`."""
     model, data, evaluation = (dict(settings.get(k, {})) for k in ("model", "data", "eval"))
     known_model = {"preset", "base", "vocab_size", "system", "max_length"}
-    known_data = {"heldout_fraction", "imported", "max_train_scenes", "bucket_tokens", "balance_floor", "balance_max_repeat",
-                  "header", "objects_behind", "max_objects", "templates"}  # templates: read by the job
+    known_data = {"heldout_fraction", "imported", "max_train_scenes", "bucket_tokens", "share_prompt", "balance_floor",
+                  "balance_max_repeat", "type_repeats", "header", "objects_behind", "max_objects", "templates"}  # templates: read by the job
     known_eval = {"per_type", "batch_size"}
     for name, section, known in (("model", model, known_model), ("data", data, known_data), ("eval", evaluation, known_eval)):
         unknown = set(section) - known
@@ -67,5 +73,6 @@ def from_settings(settings: dict) -> LlmConfig:
     return LlmConfig(model.get("preset", "tiny"), str(base) if base else None, model.get("vocab_size", 2048),
                      model.get("system", False), model.get("max_length", 768), view, data.get("heldout_fraction", 0.1),
                      data.get("imported", True), data.get("max_train_scenes", 0), data.get("bucket_tokens", 8),
-                     data.get("balance_floor", 0.0), data.get("balance_max_repeat", 4), evaluation.get("per_type", 64),
+                     data.get("share_prompt", False), data.get("balance_floor", 0.0), data.get("balance_max_repeat", 4),
+                     tuple(sorted(dict(data.get("type_repeats", {})).items())), evaluation.get("per_type", 64),
                      evaluation.get("batch_size", 32))

@@ -17,12 +17,16 @@ training rows of a rare ``answer_value`` within its question type each epoch (``
 times, rounded, at most ``max_repeat``), so that answer makes up about ``floor`` of that type's
 rows. Only the training rows are repeated; the held-out questions and the majority baseline keep
 the natural mix. ``plan`` (a continuous answer, nearly every value distinct) is never repeated.
+
+**Question-type weight.** ``type_repeats`` repeats every training row of a type (both answers
+alike, on top of the balance): a type's share of the loss, without changing its answer mix. With
+shared prompts (``task.QaBatches``) a repeat costs only its question and answer tokens.
 """
 
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import pyarrow.compute as pc
@@ -69,18 +73,18 @@ def majority_answers(items) -> dict[str, str]:
     return {t: min(c.items(), key=lambda kv: (-kv[1], kv[0]))[0] for t, c in sorted(counts.items())}
 
 
-def balance_repeats(items: Sequence[QaItem], floor: float, max_repeat: int) -> list[int]:
+def balance_repeats(items: Sequence[QaItem], floor: float, max_repeat: int,
+                    type_repeats: Mapping[str, int] | None = None) -> list[int]:
     """Times each item is seen per epoch (see the module docstring): 1 unless its ``answer_value`` is rarer than
-    ``floor`` within its question type; ``floor`` 0 turns balancing off."""
-    if floor <= 0:
-        return [1] * len(items)
+    ``floor`` within its question type (``floor`` 0 turns balancing off), times its type's ``type_repeats``."""
     counts: dict[str, Counter] = {}
     for item in items:
-        if item.answer_value is not None and item.qa_type != "plan":
+        if floor > 0 and item.answer_value is not None and item.qa_type != "plan":
             counts.setdefault(item.qa_type, Counter())[item.answer_value] += 1
     repeat = {(t, v): min(max_repeat, max(1, round(floor * sum(c.values()) / n)))
               for t, c in counts.items() for v, n in c.items()}
-    return [repeat.get((it.qa_type, it.answer_value), 1) for it in items]
+    weight = type_repeats or {}
+    return [repeat.get((it.qa_type, it.answer_value), 1) * weight.get(it.qa_type, 1) for it in items]
 
 
 def load_qa_corpus(dataset: Dataset, view: PromptView = PromptView(), heldout_fraction: float = 0.1,

@@ -65,10 +65,42 @@ def answer_positions(labels: torch.Tensor) -> torch.Tensor:
     return F.pad(keep, (0, 1), value=False)  # (B, T)
 
 
+def shares_prompts(model) -> bool:
+    """Whether batches may share a prompt (:func:`~clear_models.llm.sequences.collate_shared`): every layer
+    is full attention. A linear-attention layer's cache holds its recurrent state, which transformers
+    updates in place during the suffix pass, so autograd cannot backpropagate through it."""
+    layer_types = getattr(model.config, "layer_types", None)  # Qwen 3.5's; another architecture does not share
+    return layer_types is not None and all(t == "full_attention" for t in layer_types)
+
+
+def _prefix_cache(model, batch: dict[str, torch.Tensor]) -> dict:
+    """Encode each group's prefix once; the suffix row's inputs: the cache, its positions, and the block
+    mask (the prefix, then the earlier tokens of the token's own pair; a pad sees the pads before it).
+    (G, 1, S, P + S) additive float mask, which every attention implementation takes as it is."""
+    from transformers import DynamicCache
+
+    prefix_mask, pair = batch["prefix_mask"], batch["pair"]
+    cache = DynamicCache(config=model.config)
+    positions = (prefix_mask.cumsum(-1) - 1).clamp(min=0)  # (G, P) left padding: real tokens from 0
+    model.model(input_ids=batch["prefix_ids"], attention_mask=prefix_mask, position_ids=positions,
+                cache=cache, use_cache=True)
+    span = pair.shape[1]
+    own = (pair[:, :, None] == pair[:, None, :]) & torch.ones(span, span, dtype=torch.bool).tril()  # (G, S, S)
+    sees = torch.cat([prefix_mask.bool()[:, None, :].expand(-1, span, -1), own], dim=2)  # (G, S, P + S)
+    dtype = model.get_input_embeddings().weight.dtype
+    mask = torch.zeros(sees.shape, dtype=dtype).masked_fill(~sees, torch.finfo(dtype).min)[:, None]
+    return {"cache": cache, "use_cache": True, "attention_mask": mask, "position_ids": batch["position_ids"]}
+
+
 def answer_logits(model, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Logits at the answer positions only (the LM head skips the prompt): (N, V), targets (N,), row (N,)."""
+    """Logits at the answer positions only (the LM head skips the prompt): (N, V), targets (N,), row (N,).
+    A shared-prompt batch (``prefix_ids``, rows are groups) gives the same numbers as its full examples."""
     keep = answer_positions(batch["labels"])  # (B, T)
-    out = model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"], logits_to_keep=keep, use_cache=False)
+    if "prefix_ids" in batch:
+        inputs = _prefix_cache(model, batch)
+    else:
+        inputs = {"attention_mask": batch["attention_mask"], "use_cache": False}
+    out = model(input_ids=batch["input_ids"], logits_to_keep=keep, **inputs)
     targets = batch["labels"][:, 1:][keep[:, :-1]]  # (N,)
     rows = keep.nonzero()[:, 0]  # (N,)
     return out.logits.float(), targets, rows

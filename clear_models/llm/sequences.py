@@ -10,7 +10,17 @@ labels -100 on pads). Packing several QA pairs into one row would need a block-d
 full attention and a state reset for Qwen 3.5's linear-attention layers, whose recurrence runs
 through the whole row; without them packed pairs would see each other. Right padding is exact for
 both layer kinds, because pads come after every real token of a causal model. To waste little
-compute on pads, :func:`length_batches` groups examples of similar length (seeded shuffle).
+compute on pads, the training batches group examples of similar length (``task.QaBatches``).
+
+**A shared prompt** (:func:`collate_shared`): the QA pairs of one scene all start with the same
+scene prompt, the bulk of every example (~300 of ~345 tokens). A group of them becomes one
+left-padded *prefix* row (the tokens they all start with, :func:`shared_prefix`) and one
+*suffix* row holding the rest of every pair (question, answer) one after the other. The model
+encodes the prefix once and the suffix row attends to it through the key/value cache, under a
+block mask: a token sees the prefix and the earlier tokens of its own pair, never another pair;
+each pair's positions continue from the prefix's length
+(:func:`~clear_models.llm.evaluate.answer_logits`). Every answer token's logits are those of its
+full example — the same loss, about 4× fewer tokens.
 """
 
 from __future__ import annotations
@@ -58,7 +68,7 @@ def _example(prefix: list[int], completion: list[int], max_length: int) -> Examp
     completion = completion[:max_length]
     keep = max(max_length - len(completion), 0)
     truncated = len(prefix) > keep
-    prefix = prefix[len(prefix) - keep:] if keep else []
+    prefix = prefix[len(prefix) - keep:] if truncated else prefix  # keep = 0 drops all of it
     return Example(tuple(prefix + completion), tuple([IGNORE_INDEX] * len(prefix) + completion), truncated)
 
 
@@ -76,14 +86,52 @@ def collate(examples: Sequence[Example], pad_id: int) -> dict[str, torch.Tensor]
     return {"input_ids": ids, "attention_mask": mask, "labels": labels}
 
 
-def length_batches(lengths: Sequence[int], batch_size: int, seed: int, shuffle: bool = True) -> list[list[int]]:
-    """Indices in batches of similar length: sorted by length (stable), cut into batches, batches shuffled."""
-    order = np.argsort(np.asarray(lengths), kind="stable")
-    batches = [order[i:i + batch_size].tolist() for i in range(0, len(order), batch_size)]
-    if shuffle:
-        perm = np.random.default_rng(seed).permutation(len(batches))
-        batches = [batches[i] for i in perm]
-    return batches
+def first_answer(example: Example) -> int:
+    """Index of the first answer token (labels are IGNORE_INDEX before it)."""
+    return next((t for t, v in enumerate(example.labels) if v != IGNORE_INDEX), len(example))
+
+
+def shared_prefix(examples: Sequence[Example]) -> int:
+    """Tokens every example of a group starts with that no loss position needs: their longest common
+    prefix, cut before the position that predicts the first answer token (position t predicts t + 1)."""
+    ids = [np.asarray(e.input_ids) for e in examples]
+    n = min(len(i) for i in ids)
+    same = np.ones(n, dtype=bool)  # (n,) token t agrees in every example
+    for other in ids[1:]:
+        same &= other[:n] == ids[0][:n]
+    common = n if same.all() else int(np.argmin(same))
+    return min(common, min(first_answer(e) for e in examples) - 1)
+
+
+def collate_shared(groups: Sequence[Sequence[Example]], pad_id: int) -> dict[str, torch.Tensor]:
+    """Groups of examples with a common prompt → one prefix row and one suffix row per group (see the module
+    docstring). prefix_ids / prefix_mask (G, P) left-padded; input_ids, labels, pair (G, S) the pairs'
+    suffixes one after the other, right-padded (pair -1 on pads); position_ids (G, S)."""
+    cut = [shared_prefix(g) for g in groups]
+    if min(cut) < 1:
+        raise ValueError("collate_shared: a group shares no prompt token (form it of untruncated examples)")
+    width = max(cut)
+    rows = [[(e.input_ids[p:], e.labels[p:]) for e in g] for g, p in zip(groups, cut)]
+    span = max(sum(len(ids) for ids, _ in row) for row in rows)
+    prefix_ids = torch.full((len(groups), width), pad_id, dtype=torch.long)  # (G, P)
+    prefix_mask = torch.zeros((len(groups), width), dtype=torch.long)  # (G, P)
+    ids = torch.full((len(groups), span), pad_id, dtype=torch.long)  # (G, S)
+    labels = torch.full((len(groups), span), IGNORE_INDEX, dtype=torch.long)  # (G, S)
+    pair = torch.full((len(groups), span), -1, dtype=torch.long)  # (G, S)
+    positions = torch.zeros((len(groups), span), dtype=torch.long)  # (G, S)
+    for r, (g, p, row) in enumerate(zip(groups, cut, rows)):
+        prefix_ids[r, width - p:] = torch.tensor(g[0].input_ids[:p], dtype=torch.long)
+        prefix_mask[r, width - p:] = 1
+        at = 0
+        for k, (suffix_ids, suffix_labels) in enumerate(row):
+            n = len(suffix_ids)
+            ids[r, at:at + n] = torch.tensor(suffix_ids, dtype=torch.long)
+            labels[r, at:at + n] = torch.tensor(suffix_labels, dtype=torch.long)
+            pair[r, at:at + n] = k
+            positions[r, at:at + n] = torch.arange(p, p + n)
+            at += n
+    return {"input_ids": ids, "labels": labels, "pair": pair, "position_ids": positions, "prefix_ids": prefix_ids,
+            "prefix_mask": prefix_mask}
 
 
 def answer_tokens(batch: dict[str, torch.Tensor]) -> int:

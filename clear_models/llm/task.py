@@ -7,12 +7,15 @@ averaged over the answer tokens of the batch. The LM head runs only at the posit
 predict an answer token (``logits_to_keep`` with a boolean mask), which gives the same loss as
 transformers' ``labels=`` path without projecting every prompt position onto the vocabulary.
 
-**Batches: padding, not packing** (why: :mod:`~clear_models.llm.sequences`). Each epoch the
-examples are sorted by length bucket (``bucket_tokens`` wide; a seeded random key orders the
-examples inside a bucket, so batches differ from epoch to epoch), cut into batches of
-``batch_size``, and the batches shuffled — a batch is right-padded only to its own longest
-example, a few tokens. Under DDP rank r takes every world-size-th batch; every rank runs the same
-number of steps. The position (epoch, batches consumed) is the resume state.
+**Batches: padding, not packing** (why: :mod:`~clear_models.llm.sequences`). A batch holds
+``batch_size`` *units*: with ``share_prompt`` a unit is a scene — every training pair of one
+prompt, its repeats included, encoded after one shared prompt (``collate_shared``); without it (or
+for a model with linear-attention layers, :func:`~clear_models.llm.evaluate.shares_prompts`) a
+unit is one QA pair. Each epoch the units are sorted by length bucket (``bucket_tokens`` wide; a
+seeded random key orders the units inside a bucket, so batches differ from epoch to epoch), cut
+into batches, and the batches shuffled — a batch is padded only to its own longest unit, a few
+tokens. Under DDP rank r takes every world-size-th batch; every rank runs the same number of
+steps. The position (epoch, batches consumed) is the resume state.
 
 All parameters train (full fine-tuning); nothing in the loss is random, so ``generator`` is None.
 """
@@ -40,9 +43,10 @@ from clear_models.llm.evaluate import (
     flat_metrics,
     greedy_answers,
     score,
+    shares_prompts,
 )
 from clear_models.llm.model import describe, model_hash, save_model
-from clear_models.llm.sequences import Example, collate, encode_examples
+from clear_models.llm.sequences import Example, collate, collate_shared, encode_examples, first_answer
 from clear_models.llm.tokenizer import SYSTEM, chat_completion, chat_prefix, special_ids
 from clear_models.train.distributed import Processes
 
@@ -50,17 +54,19 @@ LLM_FILE = "llm.json"  # beside the exported weights: hash, settings, prompt vie
 
 
 class QaBatches:
-    """Length-bucketed, right-padded batches of encoded examples (see the module docstring)."""
+    """Length-bucketed, padded batches of units of encoded examples (see the module docstring)."""
 
     def __init__(self, examples: list[Example], batch_size: int, seed: int, pad_id: int, rank: int = 0,
-                 world_size: int = 1, bucket_tokens: int = 8):
+                 world_size: int = 1, bucket_tokens: int = 8, units: list[list[int]] | None = None):
         self.examples, self.batch_size, self.seed, self.pad_id = examples, int(batch_size), int(seed), pad_id
         self.rank, self.world_size, self.bucket = rank, world_size, int(bucket_tokens)
-        self.lengths = np.array([len(e) for e in examples], dtype=np.int64)
+        self.shared = units is not None  # units of several examples share their prompt
+        self.units = units if units is not None else [[i] for i in range(len(examples))]
+        self.lengths = np.array([max(len(examples[i]) for i in u) for u in self.units], dtype=np.int64)
         self.epoch, self.consumed = 0, 0
 
     def __len__(self) -> int:
-        return math.ceil(len(self.examples) / self.batch_size) // self.world_size
+        return math.ceil(len(self.units) / self.batch_size) // self.world_size
 
     def set_epoch(self, epoch: int) -> None:
         if epoch != self.epoch:
@@ -76,21 +82,34 @@ class QaBatches:
 
     def __iter__(self) -> Iterator[dict[str, torch.Tensor]]:
         for index in self.plan()[self.consumed:]:
-            yield collate([self.examples[i] for i in index], self.pad_id)
+            units = [[self.examples[i] for i in self.units[u]] for u in index]
+            yield (collate_shared(units, self.pad_id) if self.shared
+                   else collate([u[0] for u in units], self.pad_id))
 
     def record(self, batch) -> None:
         self.consumed += 1
 
     def state_dict(self) -> dict:
         return {"epoch": self.epoch, "consumed": self.consumed, "seed": self.seed, "world_size": self.world_size,
-                "examples": len(self.examples)}
+                "examples": len(self.examples), "units": len(self.units)}
 
     def load_state_dict(self, state: dict) -> None:
-        if (state["seed"], state["world_size"], state["examples"]) != (self.seed, self.world_size, len(self.examples)):
-            raise ShapeError(f"QaBatches: cannot resume a seed {state['seed']} / world {state['world_size']} / "
-                             f"{state['examples']}-example state with seed {self.seed} / world {self.world_size} / "
-                             f"{len(self.examples)} examples")
+        saved = (state["seed"], state["world_size"], state["examples"], state.get("units", state["examples"]))
+        if saved != (self.seed, self.world_size, len(self.examples), len(self.units)):
+            raise ShapeError(f"QaBatches: cannot resume a seed / world / examples / units {saved} state with "
+                             f"{(self.seed, self.world_size, len(self.examples), len(self.units))}")
         self.epoch, self.consumed = int(state["epoch"]), int(state["consumed"])
+
+
+def prompt_units(examples: list[Example], prompts: list[str]) -> list[list[int]] | None:
+    """The examples of each prompt, in first-appearance order; a truncated example (its prompt cut from the
+    front) stands alone. None when some example keeps fewer than two prompt tokens: nothing to share."""
+    if any(first_answer(e) < 2 for e in examples):
+        return None
+    units: dict[str, list[int]] = {}
+    for i, (e, prompt) in enumerate(zip(examples, prompts)):
+        units.setdefault(f"#{i}" if e.truncated else prompt, []).append(i)
+    return list(units.values())
 
 
 def encode(tokenizer, items: list[QaItem], config: LlmConfig) -> list[Example]:
@@ -109,8 +128,10 @@ class LlmTask:
         ids = special_ids(tokenizer)
         self.pad_id, self.eos_id = ids["pad"], ids["eos"]
         encoded = encode(tokenizer, list(corpus.train), config)
-        repeats = balance_repeats(corpus.train, config.balance_floor, config.balance_max_repeat)
+        repeats = balance_repeats(corpus.train, config.balance_floor, config.balance_max_repeat, dict(config.type_repeats))
         self.examples = [ex for ex, r in zip(encoded, repeats) for _ in range(r)]  # rare answers repeated (corpus.py)
+        prompts = [it.prompt for it, r in zip(corpus.train, repeats) for _ in range(r)]
+        self.units = prompt_units(self.examples, prompts) if config.share_prompt and shares_prompts(model) else None
         self.eval_items = eval_subset(corpus.heldout, config.eval_per_type, seed)
         self.eval_examples = encode(tokenizer, self.eval_items, config)
         longest: dict[str, int] = {}
@@ -123,7 +144,7 @@ class LlmTask:
     # -- the loop's protocol ------------------------------------------------------------------------
     def batches(self, processes: Processes, batch_size: int) -> QaBatches:
         return QaBatches(self.examples, batch_size, self.seed, self.pad_id, processes.rank, processes.world_size,
-                         self.config.bucket_tokens)
+                         self.config.bucket_tokens, self.units)
 
     def loss(self, model, batch) -> tuple[torch.Tensor, dict[str, float]]:
         logits, targets, _ = answer_logits(model, batch)  # (N, V), (N,)
@@ -157,6 +178,7 @@ class LlmTask:
         save_model(self.model, self.tokenizer, run_dir)
         write_json(Path(run_dir) / LLM_FILE, {"model": "llm", "hash": model_hash(self.model), "origin": self.origin,
                                               "config": self.config.record(), "prompt_version": PROMPT_VERSION,
+                                              "shared_prompt": self.units is not None,
                                               "describe": describe(self.model)})
 
 
