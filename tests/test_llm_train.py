@@ -1,6 +1,6 @@
 """Fine-tuning the cognition LLM and its hidden-state table, on the test world with a tiny Qwen 3.5:
 the prompt view, length-bucketed batches that resume at the exact batch, the task's answer-only
-loss (equal to transformers' own), the loss falling, batched greedy decoding equal to one prompt at
+loss (equal to transformers' own), the loss falling, a shared prompt giving the same loss and gradients, batched greedy decoding equal to one prompt at
 a time, the `train llm` job end to end (held-out figures, export loadable by load_base, resume
 bit-identical), and `llm-features`: a schema-valid row for every scene, (L, K, D) as asked,
 byte-identical on rerun, redone for a new checkpoint, streamed by the loader."""
