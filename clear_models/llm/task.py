@@ -129,9 +129,10 @@ class LlmTask:
         self.pad_id, self.eos_id = ids["pad"], ids["eos"]
         encoded = encode(tokenizer, list(corpus.train), config)
         repeats = balance_repeats(corpus.train, config.balance_floor, config.balance_max_repeat, dict(config.type_repeats))
-        self.examples = [ex for ex, r in zip(encoded, repeats) for _ in range(r)]  # rare answers repeated (corpus.py)
-        prompts = [it.prompt for it, r in zip(corpus.train, repeats) for _ in range(r)]
-        self.units = prompt_units(self.examples, prompts) if config.share_prompt and shares_prompts(model) else None
+        seen = [i for i, r in enumerate(repeats) for _ in range(r)]  # rare answers repeated (corpus.py)
+        self.examples = [encoded[i] for i in seen]
+        shared = config.share_prompt and shares_prompts(model)
+        self.units = prompt_units(self.examples, [corpus.train[i].prompt for i in seen]) if shared else None
         self.eval_items = eval_subset(corpus.heldout, config.eval_per_type, seed)
         self.eval_examples = encode(tokenizer, self.eval_items, config)
         longest: dict[str, int] = {}
