@@ -3,7 +3,8 @@
 Every stage reads only planner-visible inputs (:class:`~clear_data.pools.inputs.PlannerScene`, the
 scene's memories). The ablation rows of the paper's Table 3 are the same planner with the scheduler
 replaced by a fixed scheme and/or the LLM scorer by one reading the visual features. The decoder's
-noise for a scene is seeded by (seed, scene, α, N) — independent of the batch it is planned in.
+noise for a scene is the ``clear-decoder`` pool job's for (seed, scene, α, N) — independent of the
+batch it is planned in, and the same candidates that scheme's pool holds.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ class ClearPlanner:
             rows = [i for i, c in enumerate(choices) if c[2] == n]
             start = time.perf_counter()
             noise = torch.stack([torch.randn(n, self.decoder.model.config.noise_dim, generator=torch.Generator().manual_seed(
-                scheme_seed(self.seed, "clear-planner", scenes[i].scene_token, Scheme(0, choices[i][1], n)))) for i in rows])
+                scheme_seed(self.seed, self.decoder.name, scenes[i].scene_token, Scheme(0, choices[i][1], n)))) for i in rows])
             alpha = torch.tensor([choices[i][1] for i in rows], dtype=torch.float32)
             with torch.no_grad():
                 out = self.decoder.model(PlannerInputs.of([scenes[i] for i in rows]), alpha, noise)  # (B, N, ...)

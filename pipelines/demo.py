@@ -1,10 +1,12 @@
 """The demo: synthesize a small NAVSIM-format world and run the whole pipeline on it, data and models.
 
-synth (with camera images) → ingest → metric caches → vocabulary → positives → PCA → features (bev)
-→ train vae → train decoder → pools (clear-decoder) → qa → train llm → llm-features → train
-scheduler → train scorer (LLM, and visual for ablation row a) → plan → evaluate → report.
-Every stage is the real job with small settings (``DemoConfig``); the printout ends with where the
-report, the figures and the tables are. About 10 minutes on 2 CPU cores.
+synth (with camera images) → ingest → split (a role per log) → metric caches → vocabulary →
+positives → PCA → features (bev) → train vae → train decoder (generative logs) → pools
+(clear-decoder, on the contrastive, validation and test logs) → qa → train llm (cognitive logs) →
+llm-features → train scheduler → train scorer (LLM, and visual for ablation row a; contrastive logs)
+→ plan → evaluate → report (test logs). Every stage is the real job with small settings
+(``DemoConfig``); the world has many short logs so that every role gets logs of its own. The
+printout ends with where the report, the figures and the tables are.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ FROM scenes GROUP BY maneuver ORDER BY scenes DESC
 @dataclass(frozen=True)
 class DemoConfig:
     out: Path = Path("demo_out")
-    logs: int = 4
+    logs: int = 20  # the split's roles get 8 / 4 / 4 / 2 / 2 logs (pipelines/configs/splits.toml)
+    frames: int = 24  # per log: 11 scenes each (NAVSIM windows of 14 frames, stride 1)
     seed: int = 0
     workers: int = 2
     vocabulary_size: int = 32  # the demo world has ~100 distinct expert futures
@@ -70,6 +73,7 @@ def run(config: DemoConfig) -> int:
         positives,
         qa,
         report,
+        split,
         synth,
         vocabulary,
     )
@@ -77,13 +81,14 @@ def run(config: DemoConfig) -> int:
     start = time.perf_counter()
     out = Path(config.out)
     world, root = out / "world", out / "dataset"
-    print(synth.run(synth.SynthConfig(out=world, logs=config.logs, seed=config.seed, images=not config.quick,
-                                  image_size=config.image_size)))
+    print(synth.run(synth.SynthConfig(out=world, logs=config.logs, seed=config.seed, frames=config.frames,
+                                      images=not config.quick, image_size=config.image_size, workers=config.workers)))
     summary = ingest.run(ingest.IngestConfig(world / "navsim_logs", world / "maps", root, workers=config.workers))
     print(summary.render())
     if summary.exit_code:
         return summary.exit_code
     dataset = Dataset(root)
+    print(split.run(split.SplitConfig(root)).render())
     for version in ("pdms", "epdms"):
         cache = metric_cache.run(metric_cache.MetricCacheConfig(root, version, workers=config.workers))
         print(cache.render([metric_version(version).cache_table, "failures"]))
@@ -96,6 +101,7 @@ def run(config: DemoConfig) -> int:
     _train(root, "decoder", config)
     grid = {"grid": SchemeGrid(sizes=(16,))} if config.quick else {}
     summary = pools.run(pools.PoolsConfig.from_toml(root, generator="clear-decoder", workers=config.workers,
+                                                    roles=("contrastive", "validation", "test"),
                                                     figures_dir=out / "figures", **grid))
     print(summary.render())
     if summary.exit_code:

@@ -7,7 +7,17 @@ paper's ablation is a run of this command. Writes, atomically and validated:
 
 * ``--out FILE`` — the submission (schema ``submission``: scene_token, poses), read by ``clear-data evaluate``;
 * ``FILE`` with suffix ``.plan.parquet`` — scheme, chosen candidate and score per scene (schema ``plan``);
-* ``FILE`` with suffix ``.latency.parquet`` — seconds per stage (schema ``plan_latency``).
+* ``FILE`` with suffix ``.latency.parquet`` — seconds per stage (schema ``plan_latency``);
+* ``FILE`` with suffix ``.run.json`` — what it planned and with what: the role and logs planned, the
+  splits fingerprint, the sha256 of every model's weights, and the planned logs any model trained on.
+
+By default it plans the test logs only (``--role test``). Before planning it refuses, in one line, a
+chain that does not belong together (``clear_models.train.provenance``): a decoder, scorer or
+scheduler trained under another split, or a scorer / scheduler trained on another decoder's pools.
+The decoder's noise for (scene, α, N) is the pool job's (``clear_data.pools.schemes.scheme_seed``,
+generator ``clear-decoder``, the same base seed), so the planner ranks exactly the candidates the
+``clear-decoder`` pools of that scheme hold — which is what lets the report bound each row by the
+best candidate of the pools it chose from.
 """
 
 from __future__ import annotations
@@ -24,9 +34,9 @@ from tqdm import tqdm
 from clear_data.errors import ConfigError, NoDataError
 from clear_data.navsim.stage import log_shards
 from clear_data.pools.inputs import read_planner_scenes
-from clear_data.tables import Dataset, load_schema, write_parquet
+from clear_data.splits import Splits, read_splits
+from clear_data.tables import Dataset, load_schema, write_json, write_parquet
 from clear_data.tables.codecs import nested
-from clear_data.tables.splits import heldout_mask
 from clear_models.data.memory import SceneMemory, scene_memory
 from clear_models.decoder.generator import SPEC as DECODER
 from clear_models.planner import STAGES, ClearPlanner, Plan
@@ -34,15 +44,16 @@ from clear_models.scheduler.config import SchedulerConfig
 from clear_models.scheduler.model import AdaptiveScheduler
 from clear_models.scorer.config import ScorerConfig
 from clear_models.scorer.model import CrossAttentionScorer
-from clear_models.train.checkpoint import load_exported, read_exported, run_directory
+from clear_models.train.checkpoint import load_exported, read_exported, run_directory, weights_sha256
+from clear_models.train.provenance import check_split, check_upstream, read_run
 
 
 @dataclass(frozen=True)
 class PlanConfig:
     dataset: Path
     out: Path
-    split: str | None = None  # only this split's scenes
-    heldout: float | None = None  # only the scenes the training jobs held out at this fraction (token hash)
+    split: str | None = None  # only this NAVSIM split's scenes
+    role: str | None = "test"  # only the logs of this role (clear_data.splits); None = every log
     decoder: str = "default"  # run names under DATASET/models/<model>/, or run directories
     scheduler: str = "default"
     scorer: str = "default"
@@ -67,22 +78,23 @@ class PlanSummary:
     mean_n: float
     scorer_memory: str
     scheduler: str
+    in_sample_logs: list[str]  # planned logs some model trained on (only under a split whose roles share logs)
 
     def render(self) -> str:
         stages = ", ".join(f"{k} {v:.2f}" for k, v in self.latency.items())
+        warning = (f"\n  {len(self.in_sample_logs)} planned logs trained a model (roles share logs): in-sample"
+                   if self.in_sample_logs else "")
         return (f"plan: {self.scenes} scenes → {self.out} (scheduler {self.scheduler}, scorer reads {self.scorer_memory}, "
-                f"mean N {self.mean_n:.1f})\n  ms per scene: {stages}")
+                f"mean N {self.mean_n:.1f})\n  ms per scene: {stages}{warning}")
 
 
-def _scheduler(dataset: Dataset, name: str) -> tuple[AdaptiveScheduler, dict]:
-    folder = run_directory(dataset.root, "scheduler", name)
+def _scheduler(folder: Path) -> tuple[AdaptiveScheduler, dict]:
     meta = read_exported(folder)
     model = AdaptiveScheduler(SchedulerConfig(**meta["config"]), meta["memory_dim"], len(meta["schemes"]["n"]))
     return load_exported(model, folder).eval(), meta
 
 
-def _scorer(dataset: Dataset, name: str) -> tuple[CrossAttentionScorer, dict]:
-    folder = run_directory(dataset.root, "scorer", name)
+def _scorer(folder: Path) -> tuple[CrossAttentionScorer, dict]:
     meta = read_exported(folder)
     model = CrossAttentionScorer(ScorerConfig(**meta["config"]), meta["candidate_dim"], meta["memory_dim"])
     return load_exported(model, folder).eval(), meta
@@ -98,39 +110,62 @@ def _memory(dataset: Dataset, source: str, tokens: list[str]) -> SceneMemory:
     return memory
 
 
-def select_tokens(dataset: Dataset, split: str | None, heldout: float | None) -> dict[str, list[str]]:
-    """log → its scene tokens to plan (sorted)."""
+def select_tokens(dataset: Dataset, split: str | None, logs: list[str] | None) -> dict[str, list[str]]:
+    """log → its scene tokens to plan (sorted): the NAVSIM ``split`` (None = all) of ``logs`` (None = all)."""
     table = dataset.read("scenes", columns=["scene_token", "log_name", "split"])
-    tokens = table.column("scene_token").to_pylist()
-    keep = np.ones(len(tokens), bool)
-    if split is not None:
-        keep &= np.array([s == split for s in table.column("split").to_pylist()])
-    if heldout is not None:
-        keep &= heldout_mask(tokens, heldout)
+    keep = None if logs is None else set(logs)
     out: dict[str, list[str]] = {}
-    for token, log, k in zip(tokens, table.column("log_name").to_pylist(), keep):
-        if k:
+    for token, log, s in zip(*(table.column(c).to_pylist() for c in ("scene_token", "log_name", "split"))):
+        if (split is None or s == split) and (keep is None or log in keep):
             out.setdefault(log, []).append(token)
     if not out:
-        raise NoDataError(f"{dataset.root}: no scenes to plan (split {split}, held-out fraction {heldout})")
+        raise NoDataError(f"{dataset.root}: no scenes to plan (split {split}, {len(keep) if keep is not None else 'all'} logs)")
     return {log: sorted(t) for log, t in sorted(out.items())}
+
+
+@dataclass(frozen=True)
+class Chain:
+    """The runs a plan combines, checked against each other and the splits table."""
+
+    decoder: Path
+    scorer: Path
+    scheduler: Path | None
+
+    def check(self, splits: Splits) -> dict:
+        """Refuse a run trained under another split, or a scorer / scheduler trained on another decoder; → upstream
+        (model → sha256 of its weights) and the logs each model trained on."""
+        upstream, trained = {"decoder": weights_sha256(self.decoder)}, {}
+        for name, run_dir in (("decoder", self.decoder), ("scorer", self.scorer), ("scheduler", self.scheduler)):
+            if run_dir is None:
+                continue
+            trained[name] = check_split(run_dir, splits)["logs"]
+            upstream[name] = weights_sha256(run_dir)
+            if name != "decoder":
+                check_upstream(run_dir, "decoder", self.decoder)
+                upstream.update({k: v for k, v in read_run(run_dir)["upstream"].items() if k == "llm"})
+        upstream.update(read_run(self.decoder)["upstream"])  # the VAE it was trained with
+        return {"upstream": dict(sorted(upstream.items())), "trained_logs": trained}
 
 
 def run(config: PlanConfig) -> PlanSummary:
     dataset = Dataset(config.dataset)
     start_all = time.perf_counter()
-    decoder = DECODER.build(dataset, {"checkpoint": str(run_directory(dataset.root, "decoder", config.decoder))})
-    scorer, scorer_meta = _scorer(dataset, config.scorer)
-    if config.alpha is None:
-        scheduler, meta = _scheduler(dataset, config.scheduler)
+    splits = read_splits(dataset)
+    chain = Chain(run_directory(dataset.root, "decoder", config.decoder), run_directory(dataset.root, "scorer", config.scorer),
+                  run_directory(dataset.root, "scheduler", config.scheduler) if config.alpha is None else None)
+    checked = chain.check(splits)
+    decoder = DECODER.build(dataset, {"checkpoint": str(chain.decoder)})
+    scorer, scorer_meta = _scorer(chain.scorer)
+    if chain.scheduler is not None:
+        scheduler, meta = _scheduler(chain.scheduler)
         schemes = list(zip(meta["schemes"]["alpha"], meta["schemes"]["n"]))
         planner = ClearPlanner(decoder, scorer, scheduler, schemes, seed=config.seed)
-        scheduler_source, scheduler_name = meta["memory"], str(run_directory(dataset.root, "scheduler", config.scheduler))
+        scheduler_source, scheduler_name = meta["memory"], str(chain.scheduler)
     else:
         planner = ClearPlanner(decoder, scorer, None, fixed=(config.alpha, config.n), seed=config.seed)
         scheduler_source, scheduler_name = None, f"fixed α = {config.alpha}, N = {config.n}"
-    logs = select_tokens(dataset, config.split, config.heldout)
-    splits = {log: s for log, (s, _) in log_shards(dataset).items()}
+    logs = select_tokens(dataset, config.split, splits.require(dataset.root, config.role) if config.role else None)
+    navsim_splits = {log: s for log, (s, _) in log_shards(dataset).items()}
     plans: list[Plan] = []
     start = time.perf_counter()
     everything = [t for tokens in logs.values() for t in tokens]  # one scan of each memory table, not one per log
@@ -141,7 +176,7 @@ def run(config: PlanConfig) -> PlanSummary:
     offset = 0
     for log, tokens in logs.items():
         start = time.perf_counter()
-        scenes_of_log = read_planner_scenes(dataset, splits[log], log, decoder.encoder)
+        scenes_of_log = read_planner_scenes(dataset, navsim_splits[log], log, decoder.encoder)
         scenes = [scenes_of_log[t] for t in tokens]
         read_seconds += time.perf_counter() - start
         for i in range(0, len(scenes), config.batch_size):
@@ -153,14 +188,19 @@ def run(config: PlanConfig) -> PlanSummary:
     bar.close()
     total = time.perf_counter() - start_all
     seconds = {"read_inputs": read_seconds, **planner.seconds, "total": total}
-    write_outputs(config.out, plans, seconds, config.batch_size)
+    in_sample = sorted({log for trained in checked["trained_logs"].values() for log in trained} & set(logs))
+    record = {"role": config.role, "splits": splits.fingerprint, "shared": splits.shared, "logs": sorted(logs),
+              "scenes": len(plans), "upstream": checked["upstream"], "in_sample_logs": in_sample,
+              "runs": {k: str(v) for k, v in vars(chain).items() if v is not None}}
+    write_outputs(config.out, plans, seconds, config.batch_size, record)
     return PlanSummary(Path(config.out), len(plans), {k: 1000 * v / len(plans) for k, v in seconds.items()},
-                       float(np.mean([p.n for p in plans])), scorer_meta["memory"], scheduler_name)
+                       float(np.mean([p.n for p in plans])), scorer_meta["memory"], scheduler_name, in_sample)
 
 
-def write_outputs(out: Path, plans: list[Plan], seconds: dict[str, float], batch_size: int) -> None:
+def write_outputs(out: Path, plans: list[Plan], seconds: dict[str, float], batch_size: int, record: dict) -> None:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    write_json(record_path(out), record)
     tokens = pa.array([p.scene_token for p in plans], pa.string())
     submission = pa.table({"scene_token": tokens, "poses": nested(np.stack([p.poses for p in plans]), pa.float64())})
     plan = pa.table({"scene_token": tokens, "alpha": pa.array([p.alpha for p in plans], pa.float64()),
@@ -182,3 +222,8 @@ def write_outputs(out: Path, plans: list[Plan], seconds: dict[str, float], batch
 
 def sidecar(out: Path, kind: str) -> Path:
     return Path(out).with_suffix(f".{kind}.parquet")
+
+
+def record_path(out: Path) -> Path:
+    """``FILE.run.json``: what a plan planned and with which runs."""
+    return Path(out).with_suffix(".run.json")

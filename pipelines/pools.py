@@ -28,6 +28,7 @@ from clear_data.pools.report import compare_generators, draw_figures, render_k_o
 from clear_data.pools.schemes import SchemeGrid
 from clear_data.pools.shard import TABLES, PoolPlan, pool_log, pools_stage
 from clear_data.pools.tables import rule_label
+from clear_data.splits import read_splits
 from clear_data.tables import Dataset, digest_json, load_schema
 from clear_data.tables.sql import select_scenes
 
@@ -80,6 +81,7 @@ class PoolsConfig:
     human_filter: bool
     scenes_per_file: int
     scenes: str | None = None  # SQL WHERE clause over the scenes table (duckdb)
+    roles: tuple[str, ...] = ()  # only the logs of these roles (clear_data.splits); () = every log
     workers: int = 1
     backend: str = "loky"  # loky | ray
     progress: bool = True
@@ -119,7 +121,7 @@ class PoolsConfig:
         checkpoint = overrides.pop("checkpoint", None)
         if checkpoint is not None:  # --checkpoint DIR: the learned generator's run
             params["checkpoint"] = str(Path(checkpoint).resolve())
-        values = dict(generator=generator, generator_params=params,
+        values = dict(generator=generator, generator_params=params, roles=tuple(raw.get("roles", ())),
                       grid=SchemeGrid(**raw.get("grid", {})), metric=raw["metric"], label_metric=raw["label_metric"],
                       rule=KOptRule(**raw.get("k_opt", {})), seed=int(raw["seed"]), human_filter=bool(raw["human_filter"]),
                       scenes_per_file=int(raw["scenes_per_file"]))
@@ -142,6 +144,7 @@ class PoolsSummary:
     failed_scenes: int  # failures rows written by this run
     k_opt: str  # the k_opt histogram of the whole labels table
     figures: list[Path] = field(default_factory=list)
+    skipped_trained_logs: int = 0  # logs left out because the generator trained on them
 
     @property
     def max_rss_mb(self) -> float | None:
@@ -160,6 +163,8 @@ class PoolsSummary:
                          f"({self.scenes / max(self.jobs.seconds, 1e-9):.2f} scenes/s){rss}")
         if self.failed_scenes:
             lines.append(f"  {self.failed_scenes} scenes failed (table failures, stage {self.jobs.stage})")
+        if self.skipped_trained_logs:
+            lines.append(f"  {self.skipped_trained_logs} logs left out: the generator trained on them (in-sample pools)")
         if self.k_opt:
             lines.append("  " + self.k_opt)
         if self.figures:
@@ -192,12 +197,25 @@ def _dispatch(shard, root, selection, plan, inputs, progress):
     return pool_log(shard, Dataset(root), split, tokens, plan, inputs[shard], progress)
 
 
+def select_logs(dataset: Dataset, config: PoolsConfig, generator) -> tuple[dict, list[str]]:
+    """log → (split, tokens) to pool: ``--scenes``, then ``--roles``, never a log the generator trained on.
+    Also the logs left out for that last reason."""
+    selection = select_scenes(dataset, config.scenes)
+    if config.roles:
+        keep = set(read_splits(dataset).logs(*config.roles))
+        selection = {log: v for log, v in selection.items() if log in keep}
+    trained = sorted(set(selection) & set(getattr(generator, "trained_logs", ())))
+    selection = {log: v for log, v in selection.items() if log not in trained}
+    if not selection:
+        raise NoDataError(f"{dataset.root}: no scenes to pool (--scenes {config.scenes!r}, --roles {list(config.roles)}"
+                          + (f"; {len(trained)} logs left out: the generator trained on them" if trained else "") + ")")
+    return selection, trained
+
+
 def run(config: PoolsConfig, generators: Mapping[str, GeneratorSpec | str] = GENERATORS) -> PoolsSummary:
     dataset = Dataset(config.dataset)
     plan = make_plan(config, dataset, generators)
-    selection = select_scenes(dataset, config.scenes)
-    if not selection:
-        raise NoDataError(f"{dataset.root}: no scenes match --scenes {config.scenes!r}")
+    selection, trained = select_logs(dataset, config, plan.generator)
     shards = sorted(selection)
     settings = digest_json({"generator": plan.generator.describe(), "grid": [list(plan.grid.alphas), list(plan.grid.sizes)],
                             "seed": plan.seed, "metrics": list(plan.computed), "label_metric": plan.label_metric,
@@ -218,5 +236,5 @@ def run(config: PoolsConfig, generators: Mapping[str, GeneratorSpec | str] = GEN
     if len(present) > 1:  # pools of several generators: side by side over their common scenes
         figures.append(compare_generators(dataset, present, Path(config.figures_dir)))
     return PoolsSummary(jobs, int(jobs.total("scenes")), int(jobs.rows("candidates")), int(jobs.total("failed")),
-                        render_k_opt(dataset, generator) if pooled else "", figures)
+                        render_k_opt(dataset, generator) if pooled else "", figures, len(trained))
 

@@ -23,6 +23,7 @@ import torch
 
 from clear_data.errors import ConfigError
 from clear_data.qa.table import STAGE as QA_STAGE
+from clear_data.splits import read_splits
 from clear_data.tables import Dataset, write_json
 from clear_models.llm.config import LlmConfig, from_settings
 from clear_models.llm.corpus import QaCorpus, load_qa_corpus
@@ -60,12 +61,22 @@ def check_templates(dataset: Dataset, templates) -> None:
                           f"the ones given ({templates.digest[:12]}…); set [data] templates to that file")
 
 
-def train_llm(job, dataset: Dataset, processes: Processes) -> tuple[TrainResult, list[str]]:
+ROLE = "cognitive"
+
+
+def run_inputs(job, dataset: Dataset) -> dict:
+    roles = read_splits(dataset)
+    roles.require(dataset.root, ROLE, "validation")
+    return {"data": roles.data(ROLE), "upstream": {}}
+
+
+def train_llm(job, dataset: Dataset, processes: Processes, logs: dict) -> tuple[TrainResult, list[str]]:
     config = from_settings(job.settings)
     data = job.settings.get("data", {})
     templates = read_templates(Path(data["templates"]) if data.get("templates") else None)
     check_templates(dataset, templates)
-    corpus = load_qa_corpus(dataset, config.view, config.heldout_fraction, config.imported, config.max_train_scenes)
+    corpus = load_qa_corpus(dataset, config.view, logs["logs"], logs["validation_logs"], config.imported,
+                            config.max_train_scenes)
     model, tokenizer, origin = model_and_tokenizer(config, corpus, job.run_dir, job.train.seed, processes.is_main)
     task = LlmTask(model, tokenizer, corpus, templates, config, job.train.seed, origin)
     sizes = describe(model)
@@ -88,7 +99,7 @@ def train_llm(job, dataset: Dataset, processes: Processes) -> tuple[TrainResult,
         metrics["samples"] = task.last_samples
         write_json(metrics_path, metrics)
         plot_accuracy(job.run_dir, reports, f"llm / {job.run}: held-out exact match per question type "
-                                            f"({corpus.heldout_scenes} held-out scenes)")
+                                            f"({corpus.heldout_scenes} scenes of the validation logs)")
         lines.append(f"  {'type':<13} {'n':>4} {'model':>6} {'majority':>8} {'ppl':>6}")
         for t, r in reports.items():
             extra = (f"  plan ADE {r.plan_ade_m:.2f} m ({100 * r.plan_ade_share:.0f}% of answers hold 8 poses) vs "

@@ -1,4 +1,5 @@
-"""``clear-data train scheduler``: the Adaptive Scheduler on H_LLM (or visual features) against k_opt."""
+"""``clear-data train scheduler``: the Adaptive Scheduler on H_LLM (or visual features) against k_opt of the contrastive
+logs' decoder-made pools; measured on the validation logs' (``pipelines.contrastive``)."""
 
 from __future__ import annotations
 
@@ -6,30 +7,39 @@ import json
 
 import numpy as np
 
+from clear_data.errors import ConfigError
 from clear_data.tables import Dataset, write_json
-from clear_data.tables.splits import heldout_mask
-from clear_models.data.memory import scene_memory
+from clear_models.decoder.generator import SPEC as DECODER
 from clear_models.metrics import confusion
 from clear_models.scheduler.config import preset
 from clear_models.scheduler.data import load_scheme_labels
 from clear_models.scheduler.task import SchedulerTask
 from clear_models.train.distributed import Processes
 from clear_models.train.loop import METRICS_FILE, TrainResult, train
+from pipelines import contrastive
+from pipelines.contrastive import decoder_dir, memory_of, pooled_tokens
+
+run_inputs = contrastive.run_inputs  # the contrastive logs, the decoder whose pools and the LLM whose H_LLM it learns
 
 
-def train_scheduler(job, dataset: Dataset, processes: Processes) -> tuple[TrainResult, list[str]]:
+def train_scheduler(job, dataset: Dataset, processes: Processes, logs: dict) -> tuple[TrainResult, list[str]]:
     model = dict(job.settings.get("model", {}))
     data = job.settings.get("data", {})
     config = preset(model.pop("preset", "small"), **model)
-    labels = load_scheme_labels(dataset, data.get("generator", "clear-decoder"))
-    memory = scene_memory(dataset, data.get("memory", "llm"), labels.tokens, data.get("encoder", "bev"))
-    held = heldout_mask(labels.tokens, data.get("heldout_fraction", 0.1))
-    train_rows, held_rows = np.flatnonzero(~held), np.flatnonzero(held)
-    task = SchedulerTask((memory.take(train_rows), labels.take(train_rows)),
-                         (memory.take(held_rows), labels.take(held_rows)), config, job.train.seed)
+    generator = data.get("generator", "clear-decoder")
+    train_tokens, held_tokens = pooled_tokens(dataset, generator, logs)
+    if generator == DECODER.name:
+        check_pools_decoder(dataset, decoder_dir(job, dataset), train_tokens + held_tokens)
+    labels = load_scheme_labels(dataset, generator)
+    row_of = {t: i for i, t in enumerate(labels.tokens)}
+    train_rows, held_rows = (np.array([row_of[t] for t in tokens], np.int64) for tokens in (train_tokens, held_tokens))
+    memory = memory_of(job, dataset, train_tokens + held_tokens)
+    task = SchedulerTask((memory.take(np.arange(len(train_rows))), labels.take(train_rows)),
+                         (memory.take(np.arange(len(train_rows), len(memory.tokens))), labels.take(held_rows)), config,
+                         job.train.seed)
     result = train(task, job.train, job.run_dir, job.run, processes, progress=job.progress)
-    lines = [f"  scenes: {len(train_rows)} for training, {len(held_rows)} held out; {len(labels.alphas)} schemes; "
-             f"memory {memory.source}"]
+    lines = [f"  scenes: {len(train_rows)} of {len(logs['logs'])} contrastive logs for training, {len(held_rows)} of "
+             f"{len(logs['validation_logs'])} validation logs; {len(labels.alphas)} schemes; memory {memory.source}"]
     if result.finished and processes.is_main:
         chosen = task.choose(task.model, task.held_memory)
         matrix = confusion(task.held_labels.k_opt, chosen, len(labels.alphas))
@@ -39,6 +49,18 @@ def train_scheduler(job, dataset: Dataset, processes: Processes) -> tuple[TrainR
         write_json(job.run_dir / METRICS_FILE, metrics)
         lines.append(f"  figures: {plot_scheme_confusion(job.run_dir, matrix, labels)}, {job.run_dir / 'curves.png'}")
     return result, lines
+
+
+def check_pools_decoder(dataset: Dataset, run_dir, tokens: list[str]) -> None:
+    """The clear-decoder pools of ``tokens`` were made by the decoder of ``run_dir`` (its weights' hash in every row)."""
+    import pyarrow.dataset as ds
+
+    expected = DECODER.build(dataset, {"checkpoint": str(run_dir)}).checkpoint
+    made_by = set(dataset.read("candidates", columns=["checkpoint"], filter=(ds.field("generator") == DECODER.name)
+                               & ds.field("scene_token").isin(tokens)).column("checkpoint").to_pylist())
+    if made_by != {expected}:
+        raise ConfigError(f"{dataset.root}: the clear-decoder pools were made by checkpoint(s) {sorted(made_by)[:2]}, not "
+                          f"the decoder of {run_dir} ({expected[:16]}…); rerun `clear-data pools --generator clear-decoder`")
 
 
 def plot_scheme_confusion(run_dir, matrix: np.ndarray, labels) -> str:
@@ -56,7 +78,7 @@ def plot_scheme_confusion(run_dir, matrix: np.ndarray, labels) -> str:
     ax.set_xticks(range(len(names)), names, rotation=90, fontsize=6)
     ax.set_yticks(range(len(names)), names, fontsize=6)
     ax.set_xlabel("scheme chosen by the scheduler")
-    ax.set_ylabel("k_opt (held-out scenes)")
+    ax.set_ylabel("k_opt (validation scenes)")
     fig.tight_layout()
     path = run_dir / "k_opt_confusion.png"
     fig.savefig(path, dpi=120)

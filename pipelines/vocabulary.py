@@ -1,7 +1,8 @@
 """Vocabulary stage: k-means of the expert futures, or an imported vocabulary file → table
 ``vocabulary`` (one partition per size K).
 
-k-means: its inputs are every ingested log of the chosen splits: a changed log redoes it (and
+k-means: fitted on the expert futures of the generative logs (``clear_data.splits``; a new split
+redoes it) of the chosen NAVSIM splits; its inputs are those logs: a changed log redoes it (and
 retracts the positives and vocabulary scores built on the old vocabulary). ``--import FILE``: the
 file (by sha256) is the input; GTRS/ZTRS ``traj_final/{K}.npy`` (10 Hz), WoTE/Hydra anchors
 (2 Hz) and plain ``.npy`` / ``.parquet`` (``clear_data.trajectory.imports``) become the size-K
@@ -18,6 +19,7 @@ from pathlib import Path
 from clear_data import __version__
 from clear_data.errors import ConfigError, NoDataError
 from clear_data.navsim.stage import INGEST, log_shards
+from clear_data.splits import read_splits
 from clear_data.tables import Dataset, digest_json, load_schema, sha256_file
 from clear_data.trajectory.experts import read_expert_futures
 from clear_data.trajectory.imports import read_vocabulary_file
@@ -68,7 +70,7 @@ class VocabularySummary:
             return (f"vocabulary: K={self.size} {self.source} ({self.source_hz} Hz source, scored at 2 Hz) in "
                     f"{self.seconds:.1f} s\n  entry maneuvers: {counts}")
         state = "converged" if self.converged else "hit max_iter"
-        return (f"vocabulary: K={self.size} from {self.trajectories} expert futures in {self.seconds:.1f} s "
+        return (f"vocabulary: K={self.size} from {self.trajectories} expert futures of the generative logs in {self.seconds:.1f} s "
                 f"({self.iterations} Lloyd iterations, {state}, mean sq. distance {self.inertia / self.trajectories:.3f} m²)\n"
                 f"  entry maneuvers: {counts}")
 
@@ -107,24 +109,28 @@ def run(config: VocabularyConfig) -> VocabularySummary:
         return run_import(config)
     start = time.perf_counter()
     dataset = Dataset(config.dataset)
-    logs = {log: split for log, (split, _) in log_shards(dataset).items() if config.splits is None or split in config.splits}
+    roles = read_splits(dataset)
+    generative = set(roles.require(dataset.root, "generative"))
+    logs = {log: split for log, (split, _) in log_shards(dataset).items()
+            if (config.splits is None or split in config.splits) and log in generative}
     if not logs:
-        raise NoDataError(f"{dataset.root}: no ingested scenes{' in splits ' + str(list(config.splits)) if config.splits else ''}; "
+        raise NoDataError(f"{dataset.root}: no ingested generative logs{' in splits ' + str(list(config.splits)) if config.splits else ''}; "
                           f"run `{INGEST.command}` first")
-    inputs = {"config": _settings(config), "code": __version__}
+    inputs = {"config": _settings(config), "splits": roles.fingerprint, "code": __version__}
     for log in sorted(logs):
         inputs.update(dataset.upstream(INGEST.name, log, INGEST.command))
     shard = vocabulary_shard(config.size)
     if dataset.is_current(VOCABULARY.name, shard, inputs):
         return VocabularySummary(config.size, 0, 0.0, 0, True, 0.0, {}, skipped=True)
-    experts = read_expert_futures(dataset, config.splits)
+    experts = read_expert_futures(dataset, config.splits, logs=sorted(logs))
     kmeans = KMeansConfig(size=config.size, seed=config.seed, max_iter=config.max_iter, heading_weight_m=config.heading_weight_m)
     vocab = build_vocabulary(experts.poses, kmeans)
     table, names = vocabulary_table(vocab, experts.speed0, config.maneuvers)
     writer = dataset.begin(VOCABULARY.name, shard)
     writer.write("vocabulary", table, {"size": str(config.size)}, name="vocabulary")
     writer.commit(inputs, {"size": config.size, "trajectories": len(experts), "iterations": vocab.iterations,
-                           "converged": vocab.converged, "inertia": vocab.inertia})
+                           "converged": vocab.converged, "inertia": vocab.inertia, "source": "kmeans",
+                           "splits": roles.fingerprint, "logs": len(logs)})
     dataset.update_manifest(f"{VOCABULARY.name}_{shard}", {"size": config.size, "seed": config.seed, "splits": config.splits})
     return VocabularySummary(config.size, len(experts), time.perf_counter() - start, vocab.iterations,
                              vocab.converged, vocab.inertia, dict(Counter(names.tolist())))

@@ -84,6 +84,26 @@ def commit_metric_cache(dataset, version, log: str, caches) -> None:
     writer.commit(cache_inputs(dataset, version, log, location))
 
 
+# roles of the 3-log test world (sorted logs; log 2's ego stands still all along, so it is only the test log):
+# each network's own logs, validation shared with contrastive (a test world has few logs)
+TEST_ROLES = {"generative": [0], "cognitive": [0], "contrastive": [1], "validation": [1], "test": [2]}
+
+
+def split_logs(dataset, roles: dict[str, list[int]] | None = None) -> None:
+    """A splits table written by the real job: role → indices into the dataset's sorted logs (roles may share)."""
+    import json
+
+    from clear_data.navsim.stage import log_shards
+    from pipelines.split import SplitConfig, run
+
+    logs = sorted(log_shards(dataset))
+    lines = ["allow_shared = true", "[logs]"] + [f"{role} = {json.dumps([logs[i] for i in rows])}"
+                                                 for role, rows in (roles or TEST_ROLES).items()]
+    config = dataset.root.parent / "split.toml"
+    config.write_text("\n".join(lines) + "\n")
+    run(SplitConfig(dataset.root, config))
+
+
 def commit_vocabulary(dataset, vocab, speed0, size: int) -> None:
     """A vocabulary table of ``size`` entries, committed as the vocabulary job commits it."""
     from clear_data.trajectory.maneuvers import ManeuverConfig
@@ -96,8 +116,8 @@ def commit_vocabulary(dataset, vocab, speed0, size: int) -> None:
 
 @pytest.fixture(scope="session")
 def pipeline_dataset(world_dataset, tmp_path_factory):
-    """``world_dataset`` after every stage through the real jobs: both metric caches, a 16-entry
-    vocabulary, positives (P = 4), PCA and pools on a small grid — a dataset with every table."""
+    """``world_dataset`` after every stage through the real jobs: a split (``TEST_ROLES``), both metric
+    caches, a 16-entry vocabulary, positives (P = 4), PCA and pools on a small grid — a dataset with every table."""
     import shutil
 
     from clear_data.pools.schemes import SchemeGrid
@@ -106,6 +126,7 @@ def pipeline_dataset(world_dataset, tmp_path_factory):
 
     root = tmp_path_factory.mktemp("pipeline") / "ds"
     shutil.copytree(world_dataset.root, root)
+    split_logs(Dataset(root))
     for version in ("pdms", "epdms"):
         metric_cache.run(metric_cache.MetricCacheConfig(root, version, progress=False))
     vocabulary.run(vocabulary.VocabularyConfig(root, size=16, max_iter=10))
@@ -148,6 +169,7 @@ def qa_dataset(world_dataset, tmp_path_factory):
     shutil.copytree(world_dataset.root, root)
     summary = run(QaJobConfig(root, progress=False))
     assert summary.exit_code == 0, summary.render()
+    split_logs(Dataset(root))
     return Dataset(root)
 
 

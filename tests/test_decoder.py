@@ -118,7 +118,7 @@ def test_planner_scene_has_no_field_for_the_future():
 def test_decoder_trains_from_the_tables_and_draws_figure2(model_dataset):
     run = model_dataset.root / "models" / "decoder" / "default"
     metrics = json.loads((run / "metrics.json").read_text())["heldout"]
-    for alpha in ("0.0", "1.0"):
+    for alpha in ("0", "1"):
         for name in ("diversity_m", "ade_m", "min_ade_m"):
             assert np.isfinite(metrics[f"heldout_a{alpha}_{name}"])
     assert metrics["heldout_constant_velocity_ade_m"] > 0
@@ -139,7 +139,8 @@ def test_clear_decoder_generates_pools_from_planner_inputs_only(model_dataset, t
     dataset = Dataset(root)
     generator = SPEC.build(dataset, {})
     assert isinstance(generator, ClearDecoderGenerator) and len(generator.checkpoint) == 64
-    log, (split, _) = sorted(log_shards(dataset).items())[0]
+    assert generator.trained_logs == {sorted(log_shards(dataset))[0]}  # generative logs only
+    log, (split, _) = sorted(log_shards(dataset).items())[1]  # a log it never trained on
     scenes = SPEC.read_scenes(dataset, split, log, generator)
     scene = next(iter(scenes.values()))
     assert isinstance(scene, PlannerScene) and scene.features.shape == (64, 576)

@@ -22,6 +22,7 @@ torch = pytest.importorskip("torch")
 
 from clear_data.errors import ConfigError, SchemaError  # noqa: E402
 from clear_data.qa.prompt import HEADER, PromptView, view_prompt  # noqa: E402
+from clear_data.splits import read_splits  # noqa: E402
 from clear_data.tables import Dataset, load_schema  # noqa: E402
 from clear_models.llm.config import LlmConfig  # noqa: E402
 from clear_models.llm.corpus import QaItem, balance_repeats, load_qa_corpus  # noqa: E402
@@ -54,7 +55,9 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 @pytest.fixture(scope="module")
 def corpus(qa_dataset):
-    return load_qa_corpus(qa_dataset, PromptView(header=False, objects_behind=False), 0.1, max_train_scenes=6)
+    roles = read_splits(qa_dataset)
+    return load_qa_corpus(qa_dataset, PromptView(header=False, objects_behind=False), roles.logs("cognitive"),
+                          roles.logs("validation"), max_train_scenes=6)
 
 
 @pytest.fixture(scope="module")
@@ -184,7 +187,7 @@ def _item(qa_type: str, value: str | None, k: int) -> QaItem:
     return QaItem(f"{qa_type}-{k}", f"s{k}", qa_type if value is not None else "imported", "p", "q", "a", value)
 
 
-def test_rare_answers_are_repeated_towards_the_floor_in_training_only(corpus, tokenizer):
+def test_rare_answers_are_repeated_towards_the_floor_in_training_only(qa_dataset, tokenizer):
     items = ([_item("vru", "no", k) for k in range(9)] + [_item("vru", "yes", 9)]
              + [_item("plan", f"({k}.0, 0.0, 0.00)", k) for k in range(10)] + [_item("vru", None, 10)])
     assert balance_repeats(items, 0.0, 4) == [1] * len(items)
@@ -194,6 +197,8 @@ def test_rare_answers_are_repeated_towards_the_floor_in_training_only(corpus, to
     assert balance_repeats(items, 0.0, 4, {"vru": 2}) == [2] * 10 + [1] * 11
     with pytest.raises(ConfigError):
         LlmConfig(type_repeats=(("vrus", 2),))
+    roles = read_splits(qa_dataset)  # every cognitive scene: the first six hold no answer below the floor
+    corpus = load_qa_corpus(qa_dataset, _config().view, roles.logs("cognitive"), roles.logs("validation"))
     repeats = balance_repeats(corpus.train, 0.3, 4)
     for qa_type in {it.qa_type for it in corpus.train} - {"plan", "imported"}:
         rows = [(it.answer_value, r) for it, r in zip(corpus.train, repeats) if it.qa_type == qa_type]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from clear_data.errors import ShapeError
+from clear_data.errors import NoDataError, ShapeError
 from clear_data.trajectory.kinematic import sample_trajectories
 from clear_data.trajectory.pca import decode, encode, fit_pca, pose_features, reconstruction_errors, unwrap_headings, wrap_angle
 from clear_models.nn.pca_codec import PcaCodec
@@ -114,39 +114,34 @@ def test_bad_inputs():
     assert pose_features(poses).shape == (10, 24)
 
 
-def test_stage_table_round_trip(set_a_dataset, tmp_path):
+def test_stage_fits_on_generative_logs_and_measures_on_validation_logs(set_a_dataset, tmp_path):
+    from clear_data.splits import read_splits
     from clear_data.tables import Dataset
-    from clear_data.tables.splits import heldout_mask
+    from clear_data.trajectory.experts import read_expert_futures
     from clear_data.trajectory.tables import load_basis
     from pipelines.pca import PcaConfig, run
+    from pipelines.split import SplitConfig
+    from pipelines.split import run as split
 
     root = tmp_path / "ds"
     shutil.copytree(set_a_dataset.root, root)
-    summary = run(PcaConfig(root, heldout_fraction=0.3))
-    assert summary.n_train + summary.n_heldout == 14 and summary.n_heldout > 0
     dataset = Dataset(root)
+    with pytest.raises(NoDataError, match="clear-data split"):
+        run(PcaConfig(root))
+    split(SplitConfig(root))
+    roles = read_splits(dataset)
+    summary = run(PcaConfig(root))
+    generative = read_expert_futures(dataset, logs=roles.logs("generative"))
+    validation = read_expert_futures(dataset, logs=roles.logs("validation"))
+    assert (summary.n_train, summary.n_heldout) == (len(generative), len(validation)) and summary.n_heldout > 0
     row = dataset.read("pca_basis").to_pylist()
     assert len(row) == 1 and row[0]["n_components"] == summary.n_components
     assert row[0]["heldout_max_waypoint_error_m"] == summary.heldout.max_waypoint_m
+    assert row[0]["heldout_max_waypoint_error_m"] == reconstruction_errors(validation.poses, load_basis(dataset)).max_waypoint_m
+    refit = fit_pca(generative.poses, variance_target=0.995)
     basis = load_basis(dataset)
-    from clear_data.trajectory.experts import read_expert_futures
-
-    experts = read_expert_futures(dataset)
-    train = experts.poses[~heldout_mask(experts.scene_token, 0.3)]
-    refit = fit_pca(train, variance_target=0.995)
     assert basis.components.tobytes() == refit.components.tobytes() and basis.mean.tobytes() == refit.mean.tobytes()
-    first = dataset.files("pca_basis")[0].read_bytes()
-    run(PcaConfig(root, heldout_fraction=0.3))
-    assert dataset.files("pca_basis")[0].read_bytes() == first
-    fixed = run(PcaConfig(root, n_components=2, heldout_fraction=0.3))
+    fixed = run(PcaConfig(root, n_components=2))
     assert fixed.n_components == 2 and dataset.read("pca_basis").column("variance_target").null_count == 1
 
 
-def test_heldout_split_is_stable():
-    from clear_data.tables.splits import heldout_mask
-
-    tokens = [f"{i:016x}" for i in range(4000)]
-    mask = heldout_mask(tokens, 0.1)
-    assert 300 < mask.sum() < 500
-    np.testing.assert_array_equal(mask[::-1], heldout_mask(tokens[::-1], 0.1))  # per token, not per position
-    assert not heldout_mask(tokens, 0.0).any()

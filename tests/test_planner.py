@@ -3,6 +3,7 @@ test world (decoder pools → train scheduler and scorer → plan → submission
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -62,15 +63,22 @@ def planned(model_dataset, tmp_path_factory):
     out = root / "plans"
     assert cli(["plan", "--dataset", str(root), "--out", str(out / "adaptive.parquet")]) == 0
     assert cli(["plan", "--dataset", str(root), "--out", str(out / "fixed.parquet"), "--alpha", "0.5", "--n", "8",
-                "--heldout", "0.1"]) == 0
+                "--role", "contrastive"]) == 0
     return root
 
 
-def test_planner_writes_a_submission_per_scene_with_plan_and_latency(planned):
+def test_planner_writes_a_submission_per_test_scene_with_plan_latency_and_provenance(planned):
+    from clear_data.splits import read_splits, role_tokens
     from clear_data.tables import Dataset
+    from clear_models.train.checkpoint import weights_sha256
 
-    scenes = Dataset(planned).read("scenes", columns=["scene_token"]).num_rows
+    dataset = Dataset(planned)
+    roles = read_splits(dataset)
+    test = role_tokens(dataset, roles, "test")
+    scenes = len(test)
+    assert 0 < scenes < dataset.read("scenes", columns=["scene_token"]).num_rows
     sub = pq.read_table(planned / "plans" / "adaptive.parquet")
+    assert sorted(sub.column("scene_token").to_pylist()) == test
     load_schema("submission").conform(sub, "adaptive")
     assert sub.num_rows == scenes and len(set(sub.column("scene_token").to_pylist())) == scenes
     poses = np.asarray(sub.column("poses").to_pylist(), dtype=float)
@@ -81,8 +89,14 @@ def test_planner_writes_a_submission_per_scene_with_plan_and_latency(planned):
     assert {"read_inputs", "scheduler", "decoder", "scorer", "total"} <= set(latency.index)
     assert (latency["seconds"] >= 0).all() and latency.loc["total", "seconds"] >= latency.loc["decoder", "seconds"]
     fixed = pq.read_table(planned / "plans" / "fixed.plan.parquet").to_pandas()
-    assert 0 < len(fixed) < scenes and set(fixed["n"]) == {8} and set(fixed["alpha"]) == {0.5}
-    assert (fixed["scheme_id"] == -1).all()
+    assert sorted(fixed["scene_token"]) == role_tokens(dataset, roles, "contrastive")
+    assert set(fixed["n"]) == {8} and set(fixed["alpha"]) == {0.5} and (fixed["scheme_id"] == -1).all()
+    record = json.loads((planned / "plans" / "adaptive.run.json").read_text())
+    models = planned / "models"
+    assert record["logs"] == roles.logs("test") and record["splits"] == roles.fingerprint and record["in_sample_logs"] == []
+    assert record["upstream"] == {m: weights_sha256(models / m / "default") for m in ("decoder", "scheduler", "scorer", "vae")}
+    # the contrastive logs trained the scorer and the scheduler: a plan of them says so
+    assert json.loads((planned / "plans" / "fixed.run.json").read_text())["in_sample_logs"] == roles.logs("contrastive")
 
 
 def test_planner_is_deterministic(planned, tmp_path):
@@ -93,21 +107,54 @@ def test_planner_is_deterministic(planned, tmp_path):
     assert (planned / "models" / "scheduler" / "default" / "k_opt_confusion.png").is_file()
 
 
-def test_report_measures_every_row_on_the_held_out_scenes(planned):
-    import json
+def test_report_measures_every_row_on_the_test_logs_with_intervals_and_rerun_bytes(planned):
+    from clear_data.splits import read_splits, role_tokens
+    from clear_data.tables import Dataset
 
     assert cli(["report", "--dataset", str(planned)]) == 0
     report = planned / "report"
     text = (report / "report.md").read_text()
     for row in ("(a) visual scorer", "(b) LLM scorer", "(c) LLM scorer + adaptive", "expert", "PDM-Closed",
-                "constant velocity", "oracle best-of-pool"):
+                "constant velocity", "oracle of (a), (b)'s pools", "oracle of (c)'s pools", "oracle best-of-pool"):
         assert row in text, row
+    dataset = Dataset(planned)
+    roles = read_splits(dataset)
     record = json.loads((report / "report.json").read_text())
-    rows = {r["name"]: r["averages"]["pdms"]["score"] for r in record["rows"]}
-    assert all(0 <= v <= 1 for v in rows.values())
+    assert record["test_logs"] == roles.logs("test") and record["scenes"] == len(role_tokens(dataset, roles, "test"))
+    assert record["fixed_scheme"] == {"alpha": 0.5, "n": 8, "paper": False}  # the test grid has no N = 64
+    rows = {r["name"]: r for r in record["rows"]}
+    for r in rows.values():
+        lo, hi = r["ci95"]
+        assert r["scenes"] == record["scenes"] and lo <= 100 * r["averages"]["pdms"]["score"] + 1e-9 and lo <= hi, r
+    # a CLEAR row is bounded by the oracle of the pools it chose from
+    fixed_oracle = rows["oracle of (a), (b)'s pools (α=0.5 N=8)"]["averages"]["pdms"]["score"]
+    for name in ("(a) visual scorer, fixed α=0.5 N=8", "(b) LLM scorer, fixed α=0.5 N=8"):
+        assert rows[name]["averages"]["pdms"]["score"] <= fixed_oracle + 1e-9
+    adaptive = rows["(c) LLM scorer + adaptive scheduler"]["averages"]["pdms"]["score"]
+    assert adaptive <= rows["oracle of (c)'s pools (the schemes it chose)"]["averages"]["pdms"]["score"] + 1e-9
+    assert set(record["differences"]["pdms"]) == {"(b) − (a)", "(c) − (b)"}
     # a row is the evaluate command's score of that row's submission
     assert cli(["evaluate", "--dataset", str(planned), "--submission", str(report / "submissions" / "plan_c.parquet"),
                 "--out", str(planned / "check")]) == 0
     summary = json.loads((planned / "check" / "pdms_summary.json").read_text())
-    assert abs(summary["score"] - rows["(c) LLM scorer + adaptive scheduler"]) < 1e-12
-    assert (report / "ablation.png").stat().st_size > 5_000
+    assert abs(summary["score"] - adaptive) < 1e-12
+    assert (report / "ablation.png").stat().st_size > 5_000 and (report / "latency.md").is_file()
+    first = {name: (report / name).read_bytes() for name in ("report.md", "report.json")}
+    assert cli(["report", "--dataset", str(planned)]) == 0
+    assert {name: (report / name).read_bytes() for name in first} == first  # the same report, byte for byte
+
+
+def test_plan_refuses_a_scorer_trained_on_another_decoder(planned, tmp_path, capsys):
+    root = tmp_path / "ds"
+    shutil.copytree(planned, root, ignore=shutil.ignore_patterns("report", "plans", "check"))
+    tiny = ["--dataset", str(root), "--preset", "tiny", "--epochs", "1", "--batch-size", "8", "--seed", "5"]
+    assert cli(["train", "decoder", *tiny, "--name", "other"]) == 0
+    capsys.readouterr()
+    args = ["plan", "--dataset", str(root), "--out", str(tmp_path / "p.parquet"), "--alpha", "0.5", "--n", "8"]
+    assert cli([*args, "--decoder", "other"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "trained with decoder" in err[0] and "models/decoder/other" in err[0]
+    assert err[0].count("models/scorer/default") == 1
+    assert cli(args) == 0  # the decoder it was trained with
+
+

@@ -22,6 +22,7 @@ from clear_data.errors import ConfigError, SceneError, SchemaError, ShapeError
 from clear_data.pools import SchemeGrid, k_opt
 from clear_data.pools.generator import GeneratorSpec
 from clear_data.tables import Dataset
+from tests.conftest import split_logs
 
 SMALL = SchemeGrid(alphas=(0.0, 0.5, 1.0), sizes=(4, 8))
 CACHED = {0: 3, 1: 2}  # log rank → scenes with a metric cache
@@ -66,6 +67,7 @@ def base(world_dataset, tmp_path_factory):
             writer.write(version.cache_table, caches_to_table(caches, version.cache_table), {"split": splits[log]})
             writer.commit(cache_inputs(dataset, version, log, shards[log][1]))
         cached += tokens[:count]
+    split_logs(dataset)
     pca.run(pca.PcaConfig(dataset.root, n_components=4))
     sample = sample_trajectories(2000, seed=3)
     vocab = build_vocabulary(sample.poses, KMeansConfig(size=64, seed=0, max_iter=10))

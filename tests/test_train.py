@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from clear_data.tables import Dataset
 from clear_data.trajectory.maneuvers import MANEUVER_NAMES
 from clear_models.nn.blocks import AlphaEmbedder, MixerBlock, PatchEmbed, QueryPool
 from clear_models.train.batches import ArrayBatches
@@ -24,6 +25,7 @@ from clear_models.vae.data import Trajectories, TrajectoryCorpus
 from clear_models.vae.model import load_encoder
 from clear_models.vae.task import VaeTask
 from pipelines.cli import main as cli
+from tests.conftest import split_logs
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -125,7 +127,14 @@ def test_train_command_runs_resumes_and_refuses_other_settings(world_dataset, tm
     import shutil
 
     shutil.copytree(world_dataset.root, tmp_path / "ds")
-    base = ["train", "vae", "--dataset", str(tmp_path / "ds"), "--preset", "tiny", "--batch-size", "16", "--epochs", "2"]
+    assert cli(["train", "vae", "--dataset", str(tmp_path / "ds"), "--preset", "tiny"]) == 2  # no splits: refused
+    assert "clear-data split" in capsys.readouterr().err
+    split_logs(Dataset(tmp_path / "ds"))
+    base = ["train", "vae", "--dataset", str(tmp_path / "ds"), "--preset", "tiny", "--batch-size", "4", "--epochs", "2"]
+    assert cli(base[:-4] + ["--batch-size", "100000"]) == 2  # fails before its first step ...
+    err = capsys.readouterr().err
+    assert "no full batch" in err and err.count("models/vae/default") <= 1, err
+    assert not (tmp_path / "ds" / "models" / "vae" / "default").exists()  # ... and leaves nothing that blocks the next
     assert cli(base + ["--max-steps", "3"]) == 0
     assert "stopped (resume by rerunning)" in capsys.readouterr().out
     assert cli(base) == 0 and "done after" in capsys.readouterr().out
@@ -141,6 +150,7 @@ def test_two_process_ddp_on_cpu_matches_one_process(world_dataset, tmp_path):
     import shutil
 
     shutil.copytree(world_dataset.root, tmp_path / "ds")
+    split_logs(Dataset(tmp_path / "ds"))
     common = ["train", "vae", "--dataset", str(tmp_path / "ds"), "--preset", "tiny", "--epochs", "2"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     ddp = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",

@@ -92,18 +92,26 @@ def test_too_few_distinct_trajectories():
         build_vocabulary(poses, KMeansConfig(size=3))
 
 
-def test_stage_writes_declared_table(set_a_dataset, tmp_path):
+def test_stage_writes_declared_table_from_the_generative_logs(set_a_dataset, tmp_path):
+    from clear_data.splits import read_splits
     from clear_data.tables import Dataset
+    from clear_data.trajectory.experts import read_expert_futures
+    from pipelines.split import SplitConfig
+    from pipelines.split import run as split
     from pipelines.vocabulary import VocabularyConfig, run
 
     root = tmp_path / "ds"
     shutil.copytree(set_a_dataset.root, root)
     config = VocabularyConfig(root, size=4, seed=1)
+    with pytest.raises(NoDataError, match="clear-data split"):
+        run(config)
+    split(SplitConfig(root))
     summary = run(config)
     dataset = Dataset(root)
+    generative = read_expert_futures(dataset, logs=read_splits(dataset).logs("generative"))
     table = dataset.read("vocabulary")
     assert table.num_rows == 4 and set(table.column("size").to_pylist()) == {4}
-    assert sum(table.column("cluster_size").to_pylist()) == summary.trajectories == 14
+    assert sum(table.column("cluster_size").to_pylist()) == summary.trajectories == len(generative) < 14
     assert set(table.column("maneuver").to_pylist()) <= set(MANEUVER_NAMES)
     first = dataset.files("vocabulary")[0].read_bytes()
     run(config)

@@ -7,6 +7,7 @@ Each is built from the tables alone, so it is scored by exactly the code that sc
 from __future__ import annotations
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as ds
 
@@ -50,14 +51,22 @@ def pdm_closed_submission(dataset: Dataset, tokens: list[str], metric: str = "pd
     return Submission(table.column("scene_token").to_pylist(), absolute_to_relative(closed[:, CLOSED_STEPS], origin[:, None]), "pdm-closed")
 
 
-def oracle_submission(dataset: Dataset, tokens: list[str], generator: str, metric: str = "pdms") -> Submission:
-    """Per scene the pool candidate of ``generator`` with the best ``metric`` (first on ties): best-of-pool."""
+def oracle_submission(dataset: Dataset, tokens: list[str], generator: str, metric: str = "pdms",
+                      schemes: dict[str, int] | None = None) -> Submission:
+    """Per scene the pool candidate of ``generator`` with the best ``metric`` (first on ties): best-of-pool over every
+    scheme, or — with ``schemes`` (token → scheme id) — over the candidates of that scene's scheme only: the best a
+    planner could have picked from the pool it chose."""
     table = dataset.scan("candidates").to_table(columns=["scene_token", "scheme_id", "candidate_index", "poses", metric],
                                                 filter=(ds.field("generator") == generator)
                                                 & ds.field("scene_token").isin(tokens))
-    if not table.num_rows:
-        raise NoDataError(f"{dataset.root}: no {generator} candidates for these scenes; run `clear-data pools "
-                          f"--generator {generator}` first")
+    if schemes is not None:
+        chosen = np.array([schemes.get(t, -1) for t in table.column("scene_token").to_pylist()], dtype=np.int64)
+        table = table.filter(pa.array(table.column("scheme_id").to_numpy() == chosen))
+    found = set(table.column("scene_token").to_pylist())
+    if not table.num_rows or len(found) < len(set(tokens)):
+        missing = sorted(set(tokens) - found)
+        raise NoDataError(f"{dataset.root}: no {generator} candidates for {len(missing)} of these scenes (e.g. "
+                          f"{missing[:2]}); run `clear-data pools --generator {generator}` on their logs first")
     table = table.take(pc.sort_indices(table, [("scene_token", "ascending"), (metric, "descending"),
                                                ("scheme_id", "ascending"), ("candidate_index", "ascending")]))
     token = np.asarray(table.column("scene_token").to_pylist(), dtype=object)

@@ -1,7 +1,10 @@
 """The scheme grid k = (α_k, N_k) and the per-(scene, scheme) seeds.
 
-Default grid (CLEAR): N ∈ {16, 64, 256} × α ∈ {0, 0.2, 0.4, 0.6, 0.8, 1} = 18 schemes and
-16·6 + 64·6 + 256·6 = 2,016 candidates per scene. Scheme ids run cheapest first — by N, then
+Default grid (CLEAR): N ∈ {16, 64, 256} × α ∈ {0, 0.25, 0.5, 0.75, 0.9, 1} = 18 schemes and
+16·6 + 64·6 + 256·6 = 2,016 candidates per scene. The paper gives six α levels but not their values;
+these hold its fixed scheme (α = 0.5, N = 64), so the scorer trains on the pools that the ablation's
+fixed rows rank and the scheduler can choose that scheme, and they are denser towards α = 1, where
+the candidates tighten around the expert. Scheme ids run cheapest first — by N, then
 by α — so "ties go to the cheaper scheme" is "ties go to the smaller id".
 
 Seeds hash (base seed, generator, scene token, α, N) with SHA-256 (never Python's salted
@@ -18,7 +21,7 @@ import numpy as np
 
 from clear_data.errors import ConfigError
 
-DEFAULT_ALPHAS: tuple[float, ...] = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
+DEFAULT_ALPHAS: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0)
 DEFAULT_SIZES: tuple[int, ...] = (16, 64, 256)
 
 

@@ -32,13 +32,19 @@ class ExpertFutures:
         return ExpertFutures(self.scene_token[mask], self.split[mask], self.poses[mask], self.speed0[mask])
 
 
-def read_expert_futures(dataset: Dataset, splits: tuple[str, ...] | None = None, num_poses: int = 8) -> ExpertFutures:
-    """``future_poses`` and initial speed of every scene of ``splits`` (None = all splits)."""
+def read_expert_futures(dataset: Dataset, splits: tuple[str, ...] | None = None, num_poses: int = 8,
+                        logs: list[str] | None = None) -> ExpertFutures:
+    """``future_poses`` and initial speed of every scene of ``splits`` (None = all NAVSIM splits) and ``logs``
+    (None = all logs)."""
     scan = dataset.scan("scenes")
     filt = None if splits is None else ds.field("split").isin(list(splits))
+    if logs is not None:
+        by_log = ds.field("log_name").isin(list(logs))
+        filt = by_log if filt is None else filt & by_log
     table = scan.to_table(columns=["scene_token", "split", "future_poses", "ego_velocity"], filter=filt)
     if table.num_rows == 0:
-        raise NoDataError(f"{dataset.root}: no scenes in splits {list(splits) if splits else 'any'}")
+        raise NoDataError(f"{dataset.root}: no scenes in splits {list(splits) if splits else 'any'}"
+                          + (f" of the {len(logs)} logs asked for" if logs is not None else ""))
     table = table.take(pc.sort_indices(table, sort_keys=[("scene_token", "ascending"), ("split", "ascending")]))
     poses = list_array_to_numpy(table.column("future_poses"), (num_poses, 3), "scenes.future_poses")
     velocity = list_array_to_numpy(table.column("ego_velocity"), (2,), "scenes.ego_velocity")

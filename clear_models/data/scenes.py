@@ -3,7 +3,7 @@
 The per-scene small facts (ego vector, command, expert, maneuver, positives) are read once into a
 :class:`SceneIndex` (a few kB per scene); the token grids — the bulk — stream from parquet through
 :class:`~clear_models.data.loader.ParquetStream` and are joined by token when a batch is formed.
-Held-out scenes are chosen by token hash (``clear_data.tables.splits``), the same on every machine.
+Which scenes train and which validate is the job's choice, by the logs of its role (``clear_data.splits``).
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ from clear_data.pools.inputs import ego_vector
 from clear_data.positives.table import scene_positives_from_table
 from clear_data.tables import Dataset
 from clear_data.tables.codecs import list_array_to_numpy
-from clear_data.tables.splits import heldout_mask
 from clear_data.trajectory.maneuvers import MANEUVER_NAMES
 from clear_models.data.batch import DriftTargets, PlannerInputs, SceneBatch
 from clear_models.data.loader import ParquetStream
@@ -50,9 +49,6 @@ class SceneIndex:
 
     def rows(self, tokens) -> np.ndarray:
         return np.array([self._row_of[t] for t in tokens], dtype=np.int64)
-
-    def heldout(self, fraction: float) -> np.ndarray:
-        return heldout_mask(self.tokens, fraction)
 
     def inputs(self, rows: np.ndarray, features: np.ndarray) -> PlannerInputs:
         return PlannerInputs(torch.as_tensor(np.asarray(features, dtype=np.float32)), torch.from_numpy(self.ego[rows]),

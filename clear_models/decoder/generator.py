@@ -25,12 +25,14 @@ from clear_data.features.table import features_stage
 from clear_data.pools.drift_pca import basis_fingerprint
 from clear_data.pools.generator import Generated, GeneratorSpec, check_request
 from clear_data.pools.inputs import PlannerScene, read_planner_scenes
+from clear_data.splits import read_splits
 from clear_data.tables import Dataset
 from clear_data.trajectory.tables import PCA, PCA_SHARD, load_basis
 from clear_models.data.batch import PlannerInputs
 from clear_models.decoder.config import DecoderConfig
 from clear_models.decoder.model import ClearDecoder, DecoderOutput
 from clear_models.train.checkpoint import load_exported, model_hash, read_exported, run_directory
+from clear_models.train.provenance import check_split
 
 NAME = "clear-decoder"
 
@@ -54,6 +56,7 @@ class ClearDecoderGenerator:
     encoder: str  # the features table's encoder it reads
     checkpoint: str  # sha256 of the weights
     run_dir: str
+    trained_logs: frozenset[str] = frozenset()  # the logs it trained on: the pool job never pools them
     name: str = NAME
 
     def describe(self) -> dict[str, Any]:
@@ -87,9 +90,11 @@ def _run_dir(dataset: Dataset, params: Mapping[str, Any]) -> Path:
 
 
 def _build(dataset: Dataset, params: Mapping[str, Any]) -> ClearDecoderGenerator:
+    """The exported decoder of the run, refused when it was trained under another split than the dataset's."""
     run_dir = _run_dir(dataset, params)
     model, meta = load_decoder(run_dir, dataset)
-    return ClearDecoderGenerator(model, meta["features"]["encoder"], model_hash(model), str(run_dir))
+    data = check_split(run_dir, read_splits(dataset))
+    return ClearDecoderGenerator(model, meta["features"]["encoder"], model_hash(model), str(run_dir), frozenset(data["logs"]))
 
 
 def _read_scenes(dataset: Dataset, split: str, log: str, generator: ClearDecoderGenerator) -> dict[str, PlannerScene]:

@@ -5,7 +5,7 @@ Per training step and scene: α ~ U[alpha_low, alpha_high] and N noise vectors ~
 the frozen VAE encoder, with gradients flowing through it to the decoder; the positives' and the
 expert's codes, the soft assignment and the target are computed without gradient.
 
-Held-out evaluation (scenes held out by token hash) generates ``eval_candidates`` candidates at
+Held-out evaluation (the validation logs' scenes) generates ``eval_candidates`` candidates at
 each α of ``EVAL_ALPHAS`` from fixed noise and reports, per α, diversity (mean pairwise ADE
 between candidates), mean ADE and min-ADE to the expert, beside constant velocity's ADE. Each
 evaluation also stores the Figure 2 snapshot (a left-turn and a right-turn held-out scene, their
@@ -24,6 +24,7 @@ from clear_data.pools.baselines import constant_velocity
 from clear_data.pools.drift_pca import basis_fingerprint
 from clear_data.pools.inputs import VELOCITY_SCALE
 from clear_data.pools.labels import mean_pairwise_distance
+from clear_data.pools.schemes import DEFAULT_ALPHAS
 from clear_data.positives.sampling import mean_waypoint_distance
 from clear_data.tables import Dataset
 from clear_data.trajectory.maneuvers import Maneuver
@@ -36,7 +37,7 @@ from clear_models.train.checkpoint import export_model
 from clear_models.train.distributed import Processes
 from clear_models.vae.model import TrajectoryEncoder
 
-EVAL_ALPHAS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
+EVAL_ALPHAS = DEFAULT_ALPHAS  # the pools' α levels
 FIGURE_ALPHAS = (0.1, 0.5, 0.9)
 FIGURE_DIR = "figure2"
 
@@ -99,7 +100,7 @@ class DecoderTask:
         for alpha in EVAL_ALPHAS:
             poses, _ = self.generate(model, rows, self.heldout_features, alpha, self.eval_candidates)
             for name, value in pool_geometry(poses, expert).items():
-                metrics[f"heldout_a{alpha:.1f}_{name}"] = value
+                metrics[f"heldout_a{alpha:g}_{name}"] = value
         self.evaluations += 1
         if self.is_main:
             self.snapshot(model)

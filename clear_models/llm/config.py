@@ -24,7 +24,6 @@ class LlmConfig:
     system: bool = False  # a ChatML system turn (tokenizer.SYSTEM) before every prompt
     max_length: int = 768  # tokens per example; longer prompts lose tokens from their front
     view: PromptView = field(default_factory=PromptView)  # what of the stored prompt the model reads
-    heldout_fraction: float = 0.1  # scenes held out by token hash (the VAE's convention)
     imported: bool = True  # train on imported ReCogDrive turns too (never evaluated: no grounded value)
     max_train_scenes: int = 0  # > 0: train on the first that many training scenes only (quick runs, tests)
     bucket_tokens: int = 8  # length-bucket width of the training batches (see task.QaBatches)
@@ -60,7 +59,7 @@ def from_settings(settings: dict) -> LlmConfig:
     """``[model]``, ``[data]``, ``[eval]`` of a train_llm settings dict → :class:`LlmConfig`."""
     model, data, evaluation = (dict(settings.get(k, {})) for k in ("model", "data", "eval"))
     known_model = {"preset", "base", "vocab_size", "system", "max_length"}
-    known_data = {"heldout_fraction", "imported", "max_train_scenes", "bucket_tokens", "share_prompt", "balance_floor",
+    known_data = {"imported", "max_train_scenes", "bucket_tokens", "share_prompt", "balance_floor",
                   "balance_max_repeat", "type_repeats", "header", "objects_behind", "max_objects", "templates"}  # templates: read by the job
     known_eval = {"per_type", "batch_size"}
     for name, section, known in (("model", model, known_model), ("data", data, known_data), ("eval", evaluation, known_eval)):
@@ -71,8 +70,8 @@ def from_settings(settings: dict) -> LlmConfig:
     max_objects = data.get("max_objects", -1)
     view = PromptView(data.get("header", True), data.get("objects_behind", True), None if max_objects < 0 else max_objects)
     return LlmConfig(model.get("preset", "tiny"), str(base) if base else None, model.get("vocab_size", 2048),
-                     model.get("system", False), model.get("max_length", 768), view, data.get("heldout_fraction", 0.1),
-                     data.get("imported", True), data.get("max_train_scenes", 0), data.get("bucket_tokens", 8),
+                     model.get("system", False), model.get("max_length", 768), view, data.get("imported", True),
+                     data.get("max_train_scenes", 0), data.get("bucket_tokens", 8),
                      data.get("share_prompt", False), data.get("balance_floor", 0.0), data.get("balance_max_repeat", 4),
                      tuple(sorted(dict(data.get("type_repeats", {})).items())), evaluation.get("per_type", 64),
                      evaluation.get("batch_size", 32))

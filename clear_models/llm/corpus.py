@@ -1,8 +1,6 @@
-"""The QA corpus the LLM trains on: ``qa`` rows split into training and held-out scenes.
-
-Scenes are held out by a hash of their token (:func:`clear_data.tables.splits.heldout_mask`, the
-fraction the other models use, so the LLM's held-out scenes are theirs too); every QA row of a
-scene goes where its scene goes. Generated rows train and evaluate; imported ReCogDrive turns
+"""The QA corpus the LLM trains on: ``qa`` rows of the cognitive logs (training) and of the validation logs
+(held-out figures), by ``clear_data.splits``; every QA row of a scene goes where its log goes.
+Generated rows train and evaluate; imported ReCogDrive turns
 (no grounded value) train only, when asked. Each row's prompt is the stored scene prompt seen
 through a :class:`~clear_data.qa.prompt.PromptView`. Rows are in ``qa_id`` order: the same table
 gives the same corpus.
@@ -36,9 +34,8 @@ from clear_data.qa import QA_TYPES, scene_prompts
 from clear_data.qa.prompt import PromptView, view_prompt
 from clear_data.qa.table import GENERATED, TABLE
 from clear_data.tables import Dataset
-from clear_data.tables.splits import heldout_mask
 
-_COLUMNS = ["qa_id", "scene_token", "source", "qa_type", "prompt", "question", "answer", "answer_value"]
+_COLUMNS = ["qa_id", "scene_token", "log_name", "source", "qa_type", "prompt", "question", "answer", "answer_value"]
 
 
 @dataclass(frozen=True)
@@ -87,7 +84,7 @@ def balance_repeats(items: Sequence[QaItem], floor: float, max_repeat: int,
     return [repeat.get((it.qa_type, it.answer_value), 1) * weight.get(it.qa_type, 1) for it in items]
 
 
-def load_qa_corpus(dataset: Dataset, view: PromptView = PromptView(), heldout_fraction: float = 0.1,
+def load_qa_corpus(dataset: Dataset, view: PromptView, train_logs: list[str], validation_logs: list[str],
                    imported: bool = True, max_train_scenes: int = 0) -> QaCorpus:
     """The corpus (see the module docstring); ``max_train_scenes`` > 0 keeps only the first that many training
     scenes (token order) — a quick run's knob, the held-out scenes stay whole."""
@@ -96,9 +93,9 @@ def load_qa_corpus(dataset: Dataset, view: PromptView = PromptView(), heldout_fr
     if not imported:
         table = table.filter(pc.equal(table.column("source"), GENERATED))
     rows = sorted(table.to_pylist(), key=lambda r: r["qa_id"])
-    tokens = sorted({r["scene_token"] for r in rows})
-    held = dict(zip(tokens, heldout_mask(tokens, heldout_fraction).tolist()))
-    train_tokens = [t for t in tokens if not held[t]]
+    train_logs, validation_logs = set(train_logs), set(validation_logs)
+    train_tokens = sorted({r["scene_token"] for r in rows if r["log_name"] in train_logs})
+    held_tokens = {r["scene_token"] for r in rows if r["log_name"] in validation_logs}
     keep = set(train_tokens[:max_train_scenes] if max_train_scenes > 0 else train_tokens)
     views: dict[str, str] = {}
     train, heldout = [], []
@@ -109,11 +106,9 @@ def load_qa_corpus(dataset: Dataset, view: PromptView = PromptView(), heldout_fr
         item = QaItem(r["qa_id"], r["scene_token"], r["qa_type"], prompt, r["question"], r["answer"], r["answer_value"])
         if r["scene_token"] in keep:
             train.append(item)
-        elif held[r["scene_token"]] and r["source"] == GENERATED and r["qa_type"] in QA_TYPES:
+        if r["scene_token"] in held_tokens and r["source"] == GENERATED and r["qa_type"] in QA_TYPES:
             heldout.append(item)
-    held_scenes = sum(held.values())
     if not train or not heldout:
-        raise NoDataError(f"{dataset.root}: {len(train)} training and {len(heldout)} held-out QA rows "
-                          f"({len(tokens) - held_scenes} / {held_scenes} scenes, held-out fraction {heldout_fraction}); "
-                          "need both")
-    return QaCorpus(tuple(train), tuple(heldout), majority_answers(train), len(keep), held_scenes)
+        raise NoDataError(f"{dataset.root}: {len(train)} QA rows of {len(train_tokens)} cognitive-log scenes and "
+                          f"{len(heldout)} of {len(held_tokens)} validation-log scenes; need both")
+    return QaCorpus(tuple(train), tuple(heldout), majority_answers(train), len(keep), len(held_tokens))

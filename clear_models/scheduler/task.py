@@ -41,7 +41,7 @@ def choice_figures(chosen: np.ndarray, labels: SchemeLabels, train: SchemeLabels
            "heldout_oracle_mean_n": float(labels.sizes[labels.k_opt].mean())}
     try:
         out["heldout_paper_fixed_value"] = float(labels.values[:, labels.scheme(*PAPER_FIXED)].mean())
-    except NoDataError:  # the default grid (α 0, 0.2, …, 1) has no α = 0.5: the report plans it instead
+    except NoDataError:  # a grid without the paper's fixed scheme
         pass
     return out
 

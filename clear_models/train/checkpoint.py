@@ -114,10 +114,29 @@ def export_model(run_dir: Path, model: torch.nn.Module, config: dict, name: str 
 
 
 def run_directory(root: Path, model: str, name: str) -> Path:
-    """A run named on the command line or in a config: a run directory (one holding ``model.json``, the export)
-    as given, else the run of that name under ``DATASET/models/<model>/``."""
+    """A run named on the command line or in a config: a path (anything with a folder in it, or an existing
+    directory) as given, else the run of that name under ``DATASET/models/<model>/``."""
     path = Path(name)
-    return path if (path / "model.json").is_file() else Path(root) / "models" / model / name
+    return path if len(path.parts) > 1 or path.is_absolute() or path.is_dir() else Path(root) / "models" / model / name
+
+
+def weights_sha256(run_dir: Path) -> str:
+    """sha256 of a run's exported weights as files: ``model.safetensors``, or a sharded export's index and
+    every shard it names (transformers' layout). The id ``run.json`` ``upstream`` records."""
+    from clear_data.errors import NoDataError
+    from clear_data.tables import sha256_file
+
+    run_dir = Path(run_dir)
+    single, index = run_dir / "model.safetensors", run_dir / "model.safetensors.index.json"
+    if single.is_file():
+        return sha256_file(single)
+    if index.is_file():
+        shards = sorted(set(json.loads(index.read_text())["weight_map"].values()))
+        h = hashlib.sha256(sha256_file(index).encode())
+        for shard in shards:
+            h.update(f"{shard}:{sha256_file(run_dir / shard)}".encode())
+        return h.hexdigest()
+    raise NoDataError(f"{run_dir}: no exported weights (model.safetensors); train it first")
 
 
 def read_exported(run_dir: Path, name: str = "model") -> dict:

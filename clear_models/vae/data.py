@@ -1,9 +1,9 @@
 """The VAE's trajectories from the tables: expert futures, positives and vocabulary entries, with maneuvers.
 
-The paper pre-trains on ~130k trajectories; a dataset gives its experts (``scenes``), the scenes'
-positives (``positives``, when the stage ran) and every vocabulary present. Scenes are held out by
-token hash (``clear_data.tables.splits``) together with their positives; the held-out figures are
-measured on the held-out scenes' expert futures, the distribution the drift will meet.
+The paper pre-trains on ~130k trajectories; a dataset gives the experts (``scenes``) and positives
+(``positives``, when the stage ran) of its generative logs, and every vocabulary present (k-means
+vocabularies are fitted on those logs too). The held-out figures are measured on the validation
+logs' expert futures (``clear_data.splits``), the distribution the drift will meet.
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ import pyarrow.dataset as ds
 from clear_data.errors import NoDataError
 from clear_data.tables import Dataset
 from clear_data.tables.codecs import list_array_to_numpy
-from clear_data.tables.splits import heldout_mask
 from clear_data.trajectory.maneuvers import MANEUVER_NAMES
 
 SOURCES = ("expert", "positive", "vocabulary")
@@ -60,24 +59,24 @@ def _join(parts: list[tuple[np.ndarray, np.ndarray, int]]) -> Trajectories:
                         np.concatenate([np.full(len(p), s, np.int64) for p, _, s in parts]))
 
 
-def load_corpus(dataset: Dataset, heldout_fraction: float = 0.1, use_positives: bool = True,
+def load_corpus(dataset: Dataset, train_logs: list[str], validation_logs: list[str], use_positives: bool = True,
                 use_vocabulary: bool = True) -> TrajectoryCorpus:
     """Rows in a fixed order (scenes by token, positives by scene then rank, vocabularies by size and id)."""
     if not dataset.has_table("scenes"):
         raise NoDataError(f"{dataset.root}: no scenes; run `clear-data ingest` first")
-    scenes = dataset.read("scenes", columns=["scene_token", "future_poses", "maneuver"])
+    scenes = dataset.read("scenes", columns=["scene_token", "log_name", "future_poses", "maneuver"])
     scenes = scenes.sort_by("scene_token")
     tokens, poses, codes = _rows(scenes, "scenes.future_poses")
-    held = heldout_mask(tokens, heldout_fraction)
-    train = [(poses[~held], codes[~held], 0)]
+    logs = scenes.column("log_name").to_pylist()
+    fit, held = _in(logs, train_logs), _in(logs, validation_logs)
+    train = [(poses[fit], codes[fit], 0)]
     heldout = [(poses[held], codes[held], 0)]
     if use_positives and dataset.has_table("positives"):
-        table = dataset.read("positives", columns=["scene_token", "kind", "fps_rank", "poses", "maneuver"],
-                             filter=ds.field("kind") == "positive").sort_by([("scene_token", "ascending"),
-                                                                             ("fps_rank", "ascending")])
-        p_tokens, p_poses, p_codes = _rows(table, "positives.poses")
-        p_held = heldout_mask(p_tokens, heldout_fraction)
-        train.append((p_poses[~p_held], p_codes[~p_held], 1))
+        table = dataset.read("positives", columns=["scene_token", "log_name", "kind", "fps_rank", "poses", "maneuver"],
+                             filter=(ds.field("kind") == "positive") & ds.field("log_name").isin(list(train_logs)))
+        table = table.sort_by([("scene_token", "ascending"), ("fps_rank", "ascending")])
+        _, p_poses, p_codes = _rows(table, "positives.poses")
+        train.append((p_poses, p_codes, 1))
     if use_vocabulary and dataset.has_table("vocabulary"):
         table = dataset.read("vocabulary", columns=["size", "entry_id", "poses", "maneuver"]).sort_by(
             [("size", "ascending"), ("entry_id", "ascending")])
@@ -85,6 +84,11 @@ def load_corpus(dataset: Dataset, heldout_fraction: float = 0.1, use_positives: 
         train.append((v_poses, v_codes, 2))
     corpus = TrajectoryCorpus(_join(train), _join(heldout))
     if not len(corpus.train) or not len(corpus.heldout):
-        raise NoDataError(f"{dataset.root}: {len(corpus.train)} training and {len(corpus.heldout)} held-out trajectories; "
-                          f"need both (held-out fraction {heldout_fraction})")
+        raise NoDataError(f"{dataset.root}: {len(corpus.train)} training trajectories ({len(train_logs)} generative logs) and "
+                          f"{len(corpus.heldout)} validation experts ({len(validation_logs)} logs); need both")
     return corpus
+
+
+def _in(logs: list[str], keep: list[str]) -> np.ndarray:
+    keep = set(keep)
+    return np.fromiter((log in keep for log in logs), bool, count=len(logs))

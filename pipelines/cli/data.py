@@ -174,6 +174,26 @@ def _score(args) -> int:
     return summary.exit_code
 
 
+# -- split ---------------------------------------------------------------------------------------
+def _add_split(sub):
+    p = parser(sub, "split", "give every log a role in CLEAR's data phases → table splits",
+               description="Give every ingested log one role → table splits: generative (vocabulary, PCA, VAE, decoder),\n"
+                           "cognitive (QA → LLM), contrastive (decoder-made pools → scheduler, scorer), validation (model\n"
+                           "selection) and test (plan / evaluate / report only). Defaults: pipelines/configs/splits.toml\n"
+                           "(fractions of the logs; [logs] lists and [sql] WHERE clauses over scenes assign roles explicitly).")
+    dataset_arg(p)
+    p.add_argument("--config", type=Path, default=None, help="a TOML layered over pipelines/configs/splits.toml")
+    p.add_argument("--seed", type=int, default=None, help="seed of the draw over the logs (default: from the config)")
+    p.set_defaults(func=_split)
+
+
+def _split(args) -> int:
+    from pipelines.split import SplitConfig, run
+
+    print(run(SplitConfig(args.dataset, args.config, args.seed)).render())
+    return 0
+
+
 # -- trajectory space, pools -------------------------------------------------------------------
 def _add_vocabulary(sub):
     p = parser(sub, "vocabulary", "k-means vocabulary of expert futures, or an imported vocabulary file → table vocabulary",
@@ -234,13 +254,12 @@ def _positives(args) -> int:
 
 
 def _add_pca(sub):
-    p = parser(sub, "pca", "PCA basis of expert futures → table pca_basis")
+    p = parser(sub, "pca", "PCA basis of the generative logs' expert futures (errors on the validation logs) → table pca_basis")
     dataset_arg(p)
     p.add_argument("--split", action="append", default=None, help="scenes split to fit on (repeatable; default all)")
     p.add_argument("--variance-target", type=float, default=0.995, help="smallest explained-variance share kept")
     p.add_argument("--components", type=int, default=None, help="fixed component count (overrides the target)")
     p.add_argument("--heading-scale", type=float, default=10.0, help="metres per radian of heading in the fit")
-    p.add_argument("--heldout-fraction", type=float, default=0.1, help="scenes held out (by token hash) to measure errors")
     p.set_defaults(func=_pca)
 
 
@@ -248,8 +267,7 @@ def _pca(args) -> int:
     from pipelines.pca import PcaConfig, run
 
     splits = tuple(args.split) if args.split else None
-    print(run(PcaConfig(args.dataset, splits, args.variance_target, args.components, args.heading_scale,
-                        args.heldout_fraction)).render())
+    print(run(PcaConfig(args.dataset, splits, args.variance_target, args.components, args.heading_scale)).render())
     return 0
 
 
@@ -262,6 +280,9 @@ def _add_pools(sub):
     p.add_argument("--checkpoint", type=Path, default=None,
                    help="clear-decoder: its run directory (default DATASET/models/decoder/default)")
     p.add_argument("--scenes", default=None, help="SQL WHERE clause over the scenes table, e.g. \"log_name LIKE '2021.05%%'\"")
+    p.add_argument("--roles", type=lambda s: tuple(s.split(",")), default=None, metavar="ROLE,...",
+                   help="only the logs of these roles of the splits table, e.g. contrastive,validation,test (default: "
+                        "every log; clear-decoder never pools the logs its decoder trained on)")
     workers_arg(p)
     p.add_argument("--backend", choices=("loky", "ray"), default="loky", help="ray: connect to RAY_ADDRESS or start a local Ray")
     p.add_argument("--metric", "--metrics", dest="metric", default=None, metavar="pdms|epdms|both",
@@ -275,7 +296,7 @@ def _pools(args) -> int:
     from pipelines.pools import PoolsConfig, run
 
     config = PoolsConfig.from_toml(args.dataset, args.config, generator=args.generator, checkpoint=args.checkpoint,
-                                   scenes=args.scenes,
+                                   scenes=args.scenes, roles=args.roles,
                                    workers=args.workers, backend=args.backend, metric=args.metric, figures_dir=args.figures)
     summary = run(config)
     print(summary.render())
@@ -286,7 +307,7 @@ def _pools(args) -> int:
 def _add_demo(sub):
     p = parser(sub, "demo", "synthesize a small NAVSIM-format world and run every stage on it")
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="where the world, dataset and figures go")
-    p.add_argument("--logs", type=int, default=4, help="logs of the synthetic world")
+    p.add_argument("--logs", type=int, default=20, help="logs of the synthetic world (>= 5: one per role of the split)")
     p.add_argument("--seed", type=int, default=0, help="world seed")
     p.add_argument("--workers", type=int, default=2, help="worker processes")
     p.add_argument("--quick", action="store_true",
@@ -300,5 +321,5 @@ def _demo(args) -> int:
     return run(DemoConfig(out=args.out, logs=args.logs, seed=args.seed, workers=args.workers, quick=args.quick))
 
 
-COMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info, _add_metric_cache, _add_score, _add_vocabulary,
+COMMANDS = (_add_demo, _add_synth, _add_ingest, _add_sql, _add_info, _add_metric_cache, _add_score, _add_split, _add_vocabulary,
             _add_positives, _add_pca, _add_pools)
