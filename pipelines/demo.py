@@ -108,7 +108,7 @@ def run(config: DemoConfig) -> int:
         return summary.exit_code
 
     print(qa.run(qa.QaJobConfig(root, workers=config.workers)).render())
-    _train(root, "llm", config, **({"data": {"max_train_scenes": 8}, "eval": {"per_type": 4}} if config.quick else {}))
+    _train(root, "llm", config, **({"data": {"max_train_scenes": 8}, "eval": {"per_type": 1}} if config.quick else {}))
     print(llm_features.run(llm_features.LlmFeaturesConfig(root, root / "models" / "llm" / "default")).render())
     _train(root, "scheduler", config)
     n = {"n": 16} if config.quick else {}  # the scorer's examples: pools of this N

@@ -94,6 +94,27 @@ def test_both_drift_targets_and_the_loss():
         DriftConfig(target="other")
 
 
+def test_the_drift_field_vanishes_on_distinct_targets_and_spreads_collapsed_candidates():
+    from clear_models.decoder.drift import drift_field
+
+    g = torch.Generator().manual_seed(0)
+    positives = torch.randn(2, 3, 4, generator=g) * 5  # (B, P, Z): three distinct positives per scene
+    mask, expert, zero = torch.ones(2, 3, dtype=torch.bool), torch.randn(2, 4, generator=g), torch.zeros(2)
+    assert drift_field(positives.clone(), positives, mask, expert, zero, 0.3).abs().max() < 1e-5  # the fixed point
+    at_expert = expert[:, None].repeat(1, 3, 1)
+    assert drift_field(at_expert, positives, mask, expert, torch.ones(2), 0.3).abs().max() < 1e-5  # α = 1: the expert
+    half = drift_field(at_expert, positives, mask, expert, torch.full((2,), 0.5), 0.3)
+    assert half.norm(dim=-1).min() > 0.1  # α = 0.5: its targets are halfway, so candidates on the expert move
+    z = positives[:, :1].repeat(1, 3, 1) + 0.01 * torch.randn(2, 3, 4, generator=g)  # collapsed on one positive
+    for _ in range(300):
+        z = z + 0.5 * drift_field(z, positives, mask, expert, zero, 0.3)
+    nearest = torch.cdist(z, positives).argmin(dim=-1)  # (B, N)
+    assert all(sorted(row) == [0, 1, 2] for row in nearest.tolist())  # one candidate on each positive
+    assert torch.cdist(z, positives).min(dim=-1).values.max() < 1e-3
+    no_positives = drift_field(z, positives, torch.zeros(2, 3, dtype=torch.bool), expert, zero, 0.3)
+    assert torch.isfinite(no_positives).all()  # a scene without positives is drawn to the expert
+
+
 def test_wta_gives_the_gradient_to_the_closest_candidate_only():
     expert = torch.zeros(1, 8, 3)
     expert[..., 0] = torch.arange(1, 9) * 1.0

@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 from clear_data.errors import ConfigError
 
-TARGETS = ("paper", "drifting")  # V_i = A_i − R_i (the paper's Eq. 3) | z_i + (A_i − R_i) (Drifting Models)
+TARGETS = ("paper", "drifting", "field")  # V_i = A_i − R_i (the paper's Eq. 3) | z_i + (A_i − R_i) (Drifting Models,
+# plain-mean R) | z_i + V_i of a jointly normalised kernel field with a fixed point (clear_models/decoder/drift.py)
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,7 @@ class DriftConfig:
     target: str = "paper"  # see TARGETS; picked by measurement: with R_i the plain mean of the other codes, "drifting"
     # has no fixed point (each step widens the spread by 1/(N−1)) and diverged on the 1,512-scene world (README)
     temperature: float = 1.0  # soft assignment to positives: softmax(−‖z_i − V_pos‖² / temperature), latent units
+    field_temperature: float = 0.3  # "field": kernel width as a fraction of the scene's candidate-to-target distance
     drift_weight: float = 1.0
     wta_weight: float = 1.0  # the WTA term is α · min_i ‖τ_i − τ_GT‖₁ (m per waypoint, heading × 10 m/rad)
     candidates: int = 16  # N per scene per training step
@@ -43,7 +45,7 @@ class DriftConfig:
     def __post_init__(self) -> None:
         if self.target not in TARGETS:
             raise ConfigError(f"drift target must be one of {TARGETS}, got {self.target!r}")
-        if self.temperature <= 0 or self.candidates < 2 or not 0 <= self.alpha_low <= self.alpha_high <= 1:
+        if min(self.temperature, self.field_temperature) <= 0 or self.candidates < 2 or not 0 <= self.alpha_low <= self.alpha_high <= 1:
             raise ConfigError(f"drift: need temperature > 0, candidates >= 2, 0 <= alpha_low <= alpha_high <= 1, got {self}")
 
 

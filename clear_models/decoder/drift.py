@@ -8,7 +8,17 @@ For the N candidates τ_i of a scene, with z_i = enc(τ_i) through the frozen VA
 * target V_i = A_i − R_i (``paper``: Eq. 3 as written) or z_i + (A_i − R_i) (``drifting``: Drifting
   Models' regression onto the drifted sample, A − R being the attraction minus the repulsion
   displacement); L_drift = mean_i ‖z_i − sg(V_i)‖²;
+* ``field`` (:func:`drift_field`): the target z_i + V_i of a drift field with a fixed point;
 * L_WTA = α · min_i ‖τ_i − τ_GT‖₁ (mean over waypoints of |dx| + |dy| + 10 m/rad · |dheading|).
+
+Read literally, Eq. 3 regresses z onto A − R, a displacement, as if it were a position: summed over
+the candidates its fixed point puts their mean at half the mean attractor and shrinks their spread
+every step; ``drifting`` with the plain mean R has no fixed point at all. ``field`` follows
+Drifting Models: one kernel over the α-mixed targets T_p = (1 − α) V_pos,p + α V_GT and the other
+candidates (self excluded), normalised jointly, so V_i = Σ_p w_ip (T_p − z_i) − Σ_{j≠i} w_ij (z_j − z_i).
+The attraction and the repulsion then cancel exactly when the candidates sit on distinct targets
+(the two sets are the same points), and a candidate near a target another candidate already holds
+is pushed on to a free one — the spread over positives the α = 0 end of the paper asks for.
 """
 
 from __future__ import annotations
@@ -45,6 +55,37 @@ def drift_target(z: torch.Tensor, attract: torch.Tensor, repel: torch.Tensor, ta
     """The regression target V_i, without gradient."""
     drift = attract - repel
     return (drift if target == "paper" else z + drift).detach()
+
+
+def drift_field(z: torch.Tensor, positives: torch.Tensor, mask: torch.Tensor, expert: torch.Tensor,
+                alpha: torch.Tensor, temperature: float) -> torch.Tensor:
+    """z (B, N, Z), positives (B, P, Z), mask (B, P), expert (B, Z), α (B,) → V (B, N, Z), without gradient.
+
+    The kernel is exp(−‖·‖ / τ) with τ = ``temperature`` × the scene's mean candidate-to-target distance
+    (the codes' own scale, so one setting serves any VAE). A scene without positives has V_GT as its one target.
+    """
+    z = z.detach()
+    b, n, _ = z.shape
+    has = mask.any(dim=1)  # (B,)
+    a = alpha[:, None, None]
+    targets = (1 - a) * positives + a * expert[:, None, :]  # (B, P, Z)
+    first = torch.zeros_like(mask)
+    first[:, 0] = True
+    valid = torch.where(has[:, None], mask, first)  # (B, P)
+    targets = torch.where(has[:, None, None], targets, expert[:, None, :].expand_as(targets))
+    to_targets = torch.cdist(z, targets)  # (B, N, P)
+    to_others = torch.cdist(z, z)  # (B, N, N)
+    pairs = valid[:, None, :].expand_as(to_targets)
+    scale = (to_targets * pairs).sum(dim=(1, 2)) / pairs.sum(dim=(1, 2)).clamp(min=1)  # (B,)
+    tau = (temperature * scale).clamp(min=1e-6)[:, None, None]
+    self_mask = torch.eye(n, dtype=torch.bool, device=z.device)[None]
+    logits = torch.cat([(-to_targets / tau).masked_fill(~pairs, float("-inf")),
+                        (-to_others / tau).masked_fill(self_mask, float("-inf"))], dim=-1)  # (B, N, P + N)
+    weights = torch.softmax(logits, dim=-1)
+    w_pos, w_neg = weights[..., :targets.shape[1]], weights[..., targets.shape[1]:]  # (B, N, P), (B, N, N)
+    attract = w_pos @ targets - w_pos.sum(dim=-1, keepdim=True) * z
+    repel = w_neg @ z - w_neg.sum(dim=-1, keepdim=True) * z
+    return attract - repel
 
 
 def drift_loss(z: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -31,7 +31,15 @@ from clear_data.trajectory.maneuvers import Maneuver
 from clear_data.trajectory.pca import PcaBasis
 from clear_models.data.scenes import SceneIndex, features_of, scene_batches
 from clear_models.decoder.config import DecoderConfig, DriftConfig
-from clear_models.decoder.drift import attraction, drift_loss, drift_target, repulsion, soft_assignment, wta_loss
+from clear_models.decoder.drift import (
+    attraction,
+    drift_field,
+    drift_loss,
+    drift_target,
+    repulsion,
+    soft_assignment,
+    wta_loss,
+)
 from clear_models.decoder.model import ClearDecoder
 from clear_models.train.checkpoint import export_model
 from clear_models.train.distributed import Processes
@@ -84,9 +92,13 @@ class DecoderTask:
         with torch.no_grad():
             positives = self.vae.encode(targets.positives)  # (B, P, Z)
             expert = self.vae.encode(targets.expert)  # (B, Z)
-            weights = soft_assignment(z.detach(), positives, targets.positives_mask, self.drift.temperature)
-            attract = attraction(weights, positives, expert, alpha, targets.positives_mask.any(dim=1))
-            target = drift_target(z.detach(), attract, repulsion(z.detach()), self.drift.target)
+            if self.drift.target == "field":
+                target = z.detach() + drift_field(z, positives, targets.positives_mask, expert, alpha,
+                                                  self.drift.field_temperature)
+            else:
+                weights = soft_assignment(z.detach(), positives, targets.positives_mask, self.drift.temperature)
+                attract = attraction(weights, positives, expert, alpha, targets.positives_mask.any(dim=1))
+                target = drift_target(z.detach(), attract, repulsion(z.detach()), self.drift.target)
         l_drift = drift_loss(z, target)
         l_wta = wta_loss(out.poses, targets.expert, alpha)
         loss = self.drift.drift_weight * l_drift + self.drift.wta_weight * l_wta
