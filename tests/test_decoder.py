@@ -115,6 +115,19 @@ def test_the_drift_field_vanishes_on_distinct_targets_and_spreads_collapsed_cand
     assert torch.isfinite(no_positives).all()  # a scene without positives is drawn to the expert
 
 
+def test_pool_geometry_counts_the_positives_some_candidate_covers():
+    from clear_models.decoder.task import pool_geometry
+
+    candidates = np.zeros((1, 2, 8, 3))
+    candidates[0, 1, :, 0] = np.arange(8)  # (S, N, 8, 3): standing still, and 1 m/step ahead
+    positives = np.zeros((1, 3, 8, 3))
+    positives[0, 1, :, 0] = np.arange(8) + 0.5  # 0.5 m from the second candidate: covered
+    positives[0, 2, :, 1] = 5.0  # 5 m to the side of both: not covered
+    figures = pool_geometry(candidates, candidates[:, 0], positives, np.ones((1, 3), bool))
+    assert figures == {"diversity_m": 3.5, "ade_m": 1.75, "min_ade_m": 0.0, "positives_covered": 2.0}
+    assert pool_geometry(candidates, candidates[:, 0], positives, np.array([[True, False, True]]))["positives_covered"] == 1
+
+
 def test_wta_gives_the_gradient_to_the_closest_candidate_only():
     expert = torch.zeros(1, 8, 3)
     expert[..., 0] = torch.arange(1, 9) * 1.0

@@ -50,12 +50,19 @@ FIGURE_ALPHAS = (0.1, 0.5, 0.9)
 FIGURE_DIR = "figure2"
 
 
-def pool_geometry(candidates: np.ndarray, expert: np.ndarray) -> dict[str, float]:
+def pool_geometry(candidates: np.ndarray, expert: np.ndarray, positives: np.ndarray | None = None,
+                  positives_mask: np.ndarray | None = None, within_m: float = 1.0) -> dict[str, float]:
     """(S, N, 8, 3) candidates, (S, 8, 3) experts → diversity (the pools' pairwise measure), mean ADE and
-    min-ADE, averaged over scenes."""
+    min-ADE, averaged over scenes; with positives (S, P, 8, 3) and their mask (S, P), also how many distinct
+    positives some candidate lies within ``within_m`` of (ADE), per scene — the spread the α = 0 end asks for."""
     to_expert = mean_waypoint_distance(candidates, expert[:, None])  # (S, N) ADE
-    return {"diversity_m": float(mean_pairwise_distance(candidates[..., :2]).mean()),
-            "ade_m": float(to_expert.mean()), "min_ade_m": float(to_expert.min(axis=1).mean())}
+    out = {"diversity_m": float(mean_pairwise_distance(candidates[..., :2]).mean()),
+           "ade_m": float(to_expert.mean()), "min_ade_m": float(to_expert.min(axis=1).mean())}
+    if positives is not None and positives.shape[1]:
+        to_positives = mean_waypoint_distance(candidates[:, :, None], positives[:, None])  # (S, N, P)
+        covered = ((to_positives <= within_m).any(axis=1) & positives_mask).sum(axis=1)  # (S,)
+        out["positives_covered"] = float(covered.mean())
+    return out
 
 
 class DecoderTask:
@@ -111,7 +118,8 @@ class DecoderTask:
         metrics = {"heldout_constant_velocity_ade_m": float(mean_waypoint_distance(constant_velocity(speed), expert).mean())}
         for alpha in EVAL_ALPHAS:
             poses, _ = self.generate(model, rows, self.heldout_features, alpha, self.eval_candidates)
-            for name, value in pool_geometry(poses, expert).items():
+            for name, value in pool_geometry(poses, expert, self.index.positives[rows],
+                                             self.index.positives_mask[rows]).items():
                 metrics[f"heldout_a{alpha:g}_{name}"] = value
         self.evaluations += 1
         if self.is_main:
