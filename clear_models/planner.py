@@ -74,7 +74,7 @@ class ClearPlanner:
             self.seconds["decoder"] += time.perf_counter() - start
             start = time.perf_counter()
             with torch.no_grad():
-                scores = self.scorer(out.features, torch.from_numpy(scorer_memory.states[rows]).float(),
+                scores = self.scorer(out.features, out.poses, torch.from_numpy(scorer_memory.states[rows]).float(),
                                      torch.from_numpy(scorer_memory.mask[rows])).numpy()  # (B, N)
             self.seconds["scorer"] += time.perf_counter() - start
             best = scores.argmax(axis=1)

@@ -11,11 +11,12 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
+from clear_data.errors import ConfigError
 from clear_data.tables import load_schema
 from clear_models.scheduler.config import SchedulerConfig
 from clear_models.scheduler.model import scheduler_loss
 from clear_models.scorer.config import ScorerConfig
-from clear_models.scorer.model import rank_loss, scorer_loss
+from clear_models.scorer.model import SUBSCORES, listwise_loss, pdms_formula, rank_loss, score_of, scorer_loss
 from pipelines.cli import main as cli
 
 
@@ -27,8 +28,34 @@ def test_hinge_counts_only_pairs_beyond_the_margin():
     assert torch.isclose(rank_loss(scores, pdms, 0.05), torch.tensor(sum(hinges) / 4))
     assert rank_loss(torch.tensor([[1.0, 0.0]]), torch.tensor([[0.9, 0.1]]), 0.05) == 0  # ordered beyond the margin
     assert rank_loss(scores, torch.full((1, 4), 0.7), 0.05) == 0  # no pair: 0, not NaN
-    loss, terms = scorer_loss(scores, pdms, ScorerConfig(rank_weight=2.0, mse_weight=0.5))
+    loss, terms = scorer_loss(scores[..., None], pdms, None, ScorerConfig(rank_weight=2.0, mse_weight=0.5))
     assert torch.isclose(loss, 2.0 * torch.tensor(terms["rank"]) + 0.5 * (scores - pdms).square().mean())
+
+
+def test_listwise_loss_on_hand_made_numbers():
+    pdms, scores = torch.tensor([[1.0, 0.0]]), torch.tensor([[0.0, 0.0]])
+    # τ = 1: target softmax(1, 0) = (e, 1) / (e + 1); the scores' softmax is (1/2, 1/2) → cross-entropy log 2
+    assert torch.isclose(listwise_loss(scores, pdms, 1.0), torch.log(torch.tensor(2.0)))
+    p = torch.softmax(pdms, -1)
+    assert torch.isclose(listwise_loss(pdms.clone(), pdms, 1.0), -(p * torch.log(p)).sum())  # minimum: the entropy
+    worse = listwise_loss(torch.tensor([[0.0, 1.0]]), pdms, 1.0)
+    assert worse > listwise_loss(scores, pdms, 1.0)  # ranking the worse candidate first costs more
+    same = listwise_loss(torch.tensor([[0.3, 0.1]]), torch.tensor([[0.9, 0.7]]), 0.05)
+    assert torch.isclose(same, listwise_loss(torch.tensor([[0.5, 0.3]]), torch.tensor([[0.6, 0.4]]), 0.05))  # shifts
+
+
+def test_sub_score_heads_combine_by_the_metric_formula(pipeline_dataset):
+    rows = pipeline_dataset.read("candidates", columns=["pdms", *SUBSCORES]).to_pandas()
+    labels = torch.tensor(rows[list(SUBSCORES)].to_numpy())
+    assert torch.equal(pdms_formula(labels), torch.tensor(rows["pdms"].to_numpy()))  # exactly the stored pdms
+    config = ScorerConfig(target="subscores", ranking="listwise")
+    logits = torch.full((1, 2, 5), 30.0)  # every head certain of a pass
+    logits[0, 1, 1] = -30.0  # ... but candidate 1 leaves the drivable area
+    assert torch.allclose(score_of(logits, config), torch.tensor([[1.0, 0.0]]), atol=1e-6)
+    loss, terms = scorer_loss(logits, torch.tensor([[1.0, 0.0]]), torch.tensor([[[1.0] * 5, [1, 0, 1, 1, 1.0]]]), config)
+    assert terms["fit"] < 1e-6 and torch.isfinite(loss)
+    with pytest.raises(ConfigError):
+        ScorerConfig(target="nc")
 
 
 def test_scheduler_targets_hard_soft_and_values():

@@ -18,6 +18,7 @@ from clear_data.pools.inputs import read_planner_scenes
 from clear_data.tables import Dataset
 from clear_data.tables.codecs import list_array_to_numpy
 from clear_models.decoder.generator import ClearDecoderGenerator
+from clear_models.scorer.model import SUBSCORES
 
 
 @dataclass(frozen=True)
@@ -25,17 +26,20 @@ class ScorerPools:
     tokens: list[str]  # E examples: the scene of each
     alpha: np.ndarray  # (E,) the scheme's α
     features: np.ndarray  # (E, N, F) float16 F_traj
+    poses: np.ndarray  # (E, N, 8, 3) float32 the candidates
     pdms: np.ndarray  # (E, N) float32 label metric of each candidate
+    subscores: np.ndarray  # (E, N, 5) float32 its NAVSIM v1.1 sub-scores (clear_models.scorer.model.SUBSCORES)
 
     def take(self, rows: np.ndarray) -> "ScorerPools":
-        return ScorerPools([self.tokens[i] for i in rows], self.alpha[rows], self.features[rows], self.pdms[rows])
+        return ScorerPools([self.tokens[i] for i in rows], self.alpha[rows], self.features[rows], self.poses[rows],
+                           self.pdms[rows], self.subscores[rows])
 
 
 def load_scorer_pools(dataset: Dataset, generator: ClearDecoderGenerator, tokens: list[str], n: int = 64,
                       metric: str = "pdms", progress: bool = True) -> ScorerPools:
     """Every scheme with N = ``n`` of the given scenes' clear-decoder pools, F_traj regenerated."""
     columns = ["scene_token", "log_name", "split", "scheme_id", "alpha", "candidate_index", "seed", "poses", "checkpoint",
-               metric]
+               metric, *SUBSCORES]
     table = dataset.scan("candidates").to_table(
         columns=columns, filter=(ds.field("generator") == generator.name) & (ds.field("n") == n)
         & ds.field("scene_token").isin(tokens))
@@ -51,6 +55,8 @@ def load_scorer_pools(dataset: Dataset, generator: ClearDecoderGenerator, tokens
         raise NoDataError(f"{dataset.root}: {generator.name} pools were not scored with {metric}")
     poses = list_array_to_numpy(table.column("poses"), (8, 3), "candidates.poses").reshape(-1, n, 8, 3)
     scores = table.column(metric).to_numpy().astype(np.float32).reshape(-1, n)
+    subscores = np.stack([table.column(c).to_numpy(zero_copy_only=False) for c in SUBSCORES], -1)
+    subscores = np.nan_to_num(subscores.astype(np.float32)).reshape(-1, n, len(SUBSCORES))  # (E, N, 5)
     first = table.take(np.arange(0, table.num_rows, n))  # one row per (scene, scheme)
     keys = list(zip(first.column("scene_token").to_pylist(), first.column("log_name").to_pylist(),
                     first.column("split").to_pylist(), first.column("alpha").to_pylist(), first.column("seed").to_pylist()))
@@ -64,4 +70,5 @@ def load_scorer_pools(dataset: Dataset, generator: ClearDecoderGenerator, tokens
             raise ConfigError(f"{dataset.root}: scene {token}, α = {alpha}: the decoder does not reproduce the stored "
                               "candidates (other weights or code); rerun `clear-data pools --generator clear-decoder`")
         features[e] = out.features[0].numpy().astype(np.float16)
-    return ScorerPools([k[0] for k in keys], np.array([k[3] for k in keys]), features, scores)
+    return ScorerPools([k[0] for k in keys], np.array([k[3] for k in keys]), features, poses.astype(np.float32), scores,
+                       subscores)

@@ -14,10 +14,10 @@ import numpy as np
 import torch
 
 from clear_models.data.memory import SceneMemory
-from clear_models.metrics import spearman
+from clear_models.metrics import auc, spearman
 from clear_models.scorer.config import ScorerConfig
 from clear_models.scorer.data import ScorerPools
-from clear_models.scorer.model import CrossAttentionScorer, scorer_loss
+from clear_models.scorer.model import SUBSCORES, CrossAttentionScorer, scorer_loss
 from clear_models.train.batches import ArrayBatches
 from clear_models.train.checkpoint import export_model
 from clear_models.train.distributed import Processes
@@ -50,15 +50,16 @@ class ScorerTask:
 
     def batches(self, processes: Processes, batch_size: int) -> ArrayBatches:
         rows = self._rows(self.pools, self.memory)
-        return ArrayBatches({"candidates": self.pools.features, "pdms": self.pools.pdms, "memory": self.memory.states[rows],
+        return ArrayBatches({"candidates": self.pools.features, "poses": self.pools.poses, "pdms": self.pools.pdms,
+                             "subscores": self.pools.subscores, "memory": self.memory.states[rows],
                              "mask": self.memory.mask[rows]}, batch_size, self.seed, processes.rank, processes.world_size)
 
     def loss(self, model, batch) -> tuple[torch.Tensor, dict[str, float]]:
-        scores = model(batch["candidates"].float(), batch["memory"].float(), batch["mask"])
-        return scorer_loss(scores, batch["pdms"], self.config)
+        logits = model.logits(batch["candidates"].float(), batch["poses"], batch["memory"].float(), batch["mask"])
+        return scorer_loss(logits, batch["pdms"], batch["subscores"], self.config)
 
-    def score(self, model, pools: ScorerPools, memory: SceneMemory) -> np.ndarray:
-        """(E, N) scores of ``pools`` (eval mode, no gradients)."""
+    def score(self, model, pools: ScorerPools, memory: SceneMemory, subscores: bool = False) -> np.ndarray:
+        """(E, N) scores of ``pools`` (eval mode, no gradients); ``subscores``: (E, N, 5) the heads' probabilities."""
         rows = self._rows(pools, memory)
         was = model.training
         model.eval()
@@ -66,14 +67,20 @@ class ScorerTask:
         with torch.no_grad():
             for i in range(0, len(rows), 64):
                 part = rows[i:i + 64]
-                out.append(model(torch.from_numpy(pools.features[i:i + 64]).float(),
-                                 torch.from_numpy(memory.states[part]).float(), torch.from_numpy(memory.mask[part])))
+                args = (torch.from_numpy(pools.features[i:i + 64]).float(), torch.from_numpy(pools.poses[i:i + 64]),
+                        torch.from_numpy(memory.states[part]).float(), torch.from_numpy(memory.mask[part]))
+                out.append(torch.sigmoid(model.logits(*args)) if subscores else model(*args))
         model.train(was)
         return torch.cat(out).numpy()
 
     def evaluate(self, model) -> dict[str, float]:
         scores = self.score(model, self.held_pools, self.held_memory)
-        return ranking_figures(scores, self.held_pools.pdms, "heldout")
+        out = ranking_figures(scores, self.held_pools.pdms, "heldout")
+        if self.config.target == "subscores":  # how well each head tells a failing candidate (label < 1) from the rest
+            probs = self.score(model, self.held_pools, self.held_memory, subscores=True)
+            for k, name in enumerate(SUBSCORES):
+                out[f"heldout_{name}_auc"] = auc(self.held_pools.subscores[..., k] >= 1, probs[..., k])
+        return out
 
     def export(self, run_dir: Path) -> None:
         export_model(run_dir, self.model, {
