@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -17,6 +18,15 @@ def set_a() -> Path:
     if not (SET_A / "expected.parquet").is_file():
         pytest.skip("../shared/conformance/set_a not available")
     return SET_A
+
+
+def assert_same_scores(ours, expected, where: str, atol: float = 1e-9) -> None:
+    """Every value equals the official one — to float rounding (``atol``; the sub-scores are products and
+    ratios of the same operands) and NaN where it is NaN. Names the first positions that differ."""
+    a, b = np.asarray(ours, dtype=float), np.asarray(expected, dtype=float)
+    assert a.shape == b.shape, (where, a.shape, b.shape)
+    bad = ~np.isclose(a, b, rtol=0, atol=atol, equal_nan=True)
+    assert not bad.any(), f"{where}: {int(bad.sum())} of {bad.size} differ, first at {np.flatnonzero(bad)[:10].tolist()}"
 
 
 def _ingested(root: Path, out: Path):
@@ -154,7 +164,8 @@ def qa_dataset(world_dataset, tmp_path_factory):
 @pytest.fixture(scope="module")
 def one_thread():
     """torch on one thread for a module (tiny models: threads cost more than they bring)."""
-    torch = pytest.importorskip("torch")
+    import torch
+
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     yield

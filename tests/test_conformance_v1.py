@@ -1,13 +1,14 @@
 """End to end against the official NAVSIM v1.1 scores: our ingest → metric cache → simulator → scorer.
 
 The scorer's own tests feed it the official simulated states; this one owns every step, through
-the `clear-data score` command, and requires ≥ 99.9% of candidates to match every sub-score.
+the `clear-data score` command, and requires every candidate to match every sub-score.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pyarrow.parquet as pq
+from tests.conftest import assert_same_scores
 
 from pipelines.cli import main as cli
 
@@ -22,18 +23,12 @@ def test_score_cli_reproduces_official_v1(set_a, tmp_path, capsys):
     ours = pq.read_table(out).to_pandas().set_index(["scene_token", "candidate_id"]).sort_index()
     official = pq.read_table(set_a / "expected.parquet").to_pandas().set_index(["scene_token", "candidate_id"]).sort_index()
     assert ours.index.equals(official.index) and ours["valid"].all()
-    mismatch = np.zeros(len(ours), dtype=bool)
     for column in SUB_SCORES:
-        bad = ~np.isclose(ours[column], official[column], rtol=0, atol=1e-6)
-        mismatch |= bad
-        print(column, int(bad.sum()), "mismatches")
-    assert mismatch.mean() <= 1e-3, ours.index[mismatch].tolist()[:20]
+        assert_same_scores(ours[column], official[column], column)
     # provenance agrees with the official scorer's diagnostics
-    np.testing.assert_allclose(ours["progress_m"], official["progress_raw_pred"], atol=1e-6)
-    steps = ours["collision_step"].astype("float").fillna(np.inf).to_numpy()
-    assert (steps == official["collision_time_idx"].to_numpy()).mean() >= 0.999
-    ttc = ours["ttc_step"].astype("float").fillna(np.inf).to_numpy()
-    assert (ttc == official["ttc_time_idx"].to_numpy()).mean() >= 0.999
+    assert_same_scores(ours["progress_m"], official["progress_raw_pred"], "progress_m")
+    assert_same_scores(ours["collision_step"].astype("float").fillna(np.inf), official["collision_time_idx"], "collision_step", 0)
+    assert_same_scores(ours["ttc_step"].astype("float").fillna(np.inf), official["ttc_time_idx"], "ttc_step", 0)
     # the metric cache's PDM-Closed reference is the official one
     closed = {r["scene_token"]: r for r in pq.read_table(set_a / "pdm_closed.parquet").to_pylist()}
     cache_dir = next((tmp_path / ".clear_data_cache").iterdir())

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from tests.conftest import assert_same_scores
 
 from pipelines.cli import main as cli
 
@@ -22,10 +22,6 @@ def _score(set_a, tmp_path, *extra):
     return ours, official
 
 
-def _share_matching(a, b) -> float:
-    return float(np.mean(np.isclose(a.astype(float), b.astype(float), rtol=0, atol=1e-6, equal_nan=True)))
-
-
 @pytest.fixture(scope="module")
 def shared_tmp(tmp_path_factory):
     return tmp_path_factory.mktemp("v2")
@@ -34,19 +30,19 @@ def shared_tmp(tmp_path_factory):
 def test_epdms_without_ec_pairs(set_a, shared_tmp):
     ours, official = _score(set_a, shared_tmp)
     for column in SUB_SCORES:
-        assert _share_matching(ours[column], official[column]) >= 0.999, column
+        assert_same_scores(ours[column], official[column], column)
     assert ours["ec"].isna().all()
-    assert _share_matching(ours["epdms"], official["epdms_ec_nan"]) >= 0.999
+    assert_same_scores(ours["epdms"], official["epdms_ec_nan"], "epdms")
 
 
 def test_epdms_with_same_id_ec_pairs(set_a, shared_tmp):
     ours, official = _score(set_a, shared_tmp, "--ec-pairs", "same-id")
-    assert _share_matching(ours["ec"], official["ec"]) >= 0.999
-    assert _share_matching(ours["epdms"], official["epdms"]) >= 0.999
+    assert_same_scores(ours["ec"], official["ec"], "ec")
+    assert_same_scores(ours["epdms"], official["epdms"], "epdms")
     assert ours["ec"].notna().sum() == official["ec"].notna().sum() == 302
 
 
 def test_human_filter_off_gives_raw_metrics(set_a, shared_tmp):
     ours, official = _score(set_a, shared_tmp, "--human-filter", "off")
     for column in SUB_SCORES[:4] + ("ttc", "lk", "hc"):
-        assert _share_matching(ours[column], official[f"raw_{column}"]) >= 0.999, column
+        assert_same_scores(ours[column], official[f"raw_{column}"], column)

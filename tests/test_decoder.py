@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from clear_data.errors import ConfigError
 from clear_data.pools.inputs import EGO_DIM, PlannerScene, read_planner_scenes
 from clear_data.trajectory.pca import fit_pca
 from clear_models.data.batch import PlannerInputs
@@ -90,7 +91,7 @@ def test_both_drift_targets_and_the_loss():
     assert torch.isclose(loss, torch.tensor((1 + 4 + 1 + 0) / 2))
     loss.backward()
     assert torch.allclose(z.grad, (z.detach() - drifting))  # d/dz of mean_i ||z_i - V_i||^2 over 2 candidates
-    with pytest.raises(Exception):
+    with pytest.raises(ConfigError, match="drift target must be one of"):
         DriftConfig(target="other")
 
 
@@ -115,8 +116,14 @@ def test_planner_scene_has_no_field_for_the_future():
     assert "expert" not in {f.name for f in dataclasses.fields(PlannerInputs)}
 
 
-def test_decoder_trains_from_the_tables_and_draws_figure2(model_dataset):
+def test_decoder_job_lowers_its_loss_reports_every_alpha_and_draws_figure2(model_dataset):
+    """What the fixture's two tiny epochs show (too short to beat constant velocity: the README's figures are the
+    claim): the loss falls, every α has held-out figures beside constant velocity's, Figure 2 is drawn."""
+    from clear_models.train.log import read_log
+
     run = model_dataset.root / "models" / "decoder" / "default"
+    losses = [r["value"] for r in read_log(run / "train_log.parquet").to_pylist() if r["name"] == "loss"]
+    assert len(losses) >= 2 and losses[-1] < losses[0]
     metrics = json.loads((run / "metrics.json").read_text())["heldout"]
     for alpha in ("0.0", "1.0"):
         for name in ("diversity_m", "ade_m", "min_ade_m"):
@@ -125,6 +132,22 @@ def test_decoder_trains_from_the_tables_and_draws_figure2(model_dataset):
     assert (run / "figure2.png").stat().st_size > 10_000 and len(list((run / "figure2").glob("eval_*.npz"))) == 2
     meta = json.loads((run / "model.json").read_text())
     assert meta["features"]["encoder"] == "bev" and meta["drift"]["target"] == "paper"
+
+
+def test_a_stopped_and_resumed_decoder_run_ends_with_the_fixture_runs_weights(model_dataset, tmp_path):
+    """The same settings as the fixture's run, stopped mid-epoch 2 and resumed in a second process call: the
+    weights are those of the uninterrupted run (so also a rerun's), byte for byte."""
+    import shutil
+
+    root = tmp_path / "ds"
+    shutil.copytree(model_dataset.root, root)
+    runs = root / "models" / "decoder"
+    steps = json.loads((runs / "default" / "metrics.json").read_text())["steps"]
+    tiny = ["train", "decoder", "--dataset", str(root), "--preset", "tiny", "--batch-size", "8", "--epochs", "2", "--name", "cut"]
+    assert cli(tiny + ["--max-steps", str(steps // 2 + 1)]) == 0
+    assert not (runs / "cut" / "model.safetensors").exists()
+    assert cli(tiny) == 0
+    assert (runs / "cut" / "model.safetensors").read_bytes() == (runs / "default" / "model.safetensors").read_bytes()
 
 
 def test_clear_decoder_generates_pools_from_planner_inputs_only(model_dataset, tmp_path):

@@ -97,8 +97,7 @@ def test_set_c_fixed_agent_matches_official(set_c, set_c_dataset, tmp_path, metr
     _agent(set_c / "candidates.parquet", 9100000, src)
     assert _evaluate(set_c_dataset.root, src, tmp_path / "out", "--metric", metric, "--workers", "2") == 0
     ours = _csv(tmp_path / "out" / f"{metric}.csv")
-    names = ("expected.parquet", "expected_portable.parquet") if metric == "pdms" else \
-        ("expected_v2.parquet", "expected_v2_portable.parquet")
+    names = ("expected_portable.parquet",) if metric == "pdms" else ("expected_v2_portable.parquet",)  # README: the portable arithmetic
     _agrees(ours, [_official(set_c / n, 9100000) for n in names], metric)
     assert ours["score"].iloc[:-1].gt(0).any()  # not only zeros
     if metric == "epdms":
@@ -153,6 +152,45 @@ def test_navsim_csv_columns_average_row_and_summary(world_dataset, expert, tmp_p
     assert epdms["two_frame_extended_comfort"].notna().sum() == len(submission) - 1  # consecutive: all but the first paired
 
 
+def test_a_token_whose_scene_failed_its_metric_cache_is_an_invalid_row_and_exit_code_1(world_dataset, expert, tmp_path,
+                                                                                      monkeypatch, capsys):
+    """README: such a token is a row with ``valid`` False and NaN (empty) scores, as in NAVSIM; the averages skip
+    it; the summary names it; the exit code is 1."""
+    import shutil
+
+    from clear_data.errors import SceneError
+    from clear_data.pdm.versions import MetricVersion
+    from clear_data.tables import Dataset
+
+    submission, src = expert
+    bad = str(submission.scene_token[2])
+    root = tmp_path / "ds"
+    shutil.copytree(world_dataset.root, root)
+    for stage in ("metric_cache_v1", "metric_cache_v2"):  # built afresh below, with one scene failing
+        for marker in Dataset(root).markers(stage):
+            Dataset(root).retract(stage, marker.shard)
+    build = MetricVersion.build_cache
+
+    def failing(self, scene, map_api):
+        if scene.token == bad:
+            raise SceneError(scene.token, "route not on the map (test)")
+        return build(self, scene, map_api)
+
+    monkeypatch.setattr(MetricVersion, "build_cache", failing)
+    out = tmp_path / "out"
+    assert _evaluate(root, src, out, "--metric", "pdms") == 1
+    assert "1 tokens not scored" in capsys.readouterr().out
+    frame = _csv(out / "pdms.csv")
+    rows, average = frame.iloc[:-1].set_index("token"), frame.iloc[-1]
+    assert rows["valid"].astype(str).to_dict() == {str(t): str(t != bad) for t in submission.scene_token}
+    assert rows.loc[bad].drop("valid").isna().all() and rows.drop(index=bad).drop(columns="valid").notna().all().all()
+    assert str(average["valid"]) == "False"
+    assert float(average["score"]) == pytest.approx(rows.drop(index=bad)["score"].astype(float).mean(), abs=1e-15)
+    summary = json.loads((out / "pdms_summary.json").read_text())
+    assert summary["tokens"] == len(submission) and summary["valid"] == len(submission) - 1
+    assert [f["token"] for f in summary["failed"]] == [bad] and "route not on the map" in summary["failed"][0]["error"]
+
+
 def test_report_columns_cover_every_metric_column():
     for name, version in METRICS.items():
         assert sorted(ours for ours, _ in REPORTS[name].columns) == sorted(version.columns)
@@ -172,6 +210,7 @@ def _write_raw(path, tokens, poses):
 
 @pytest.mark.parametrize("case, message, field", [
     ("nan", "pose 2 (t = 1.5 s) is", "poses"),
+    ("inf", "pose 2 (t = 1.5 s) is", "poses"),
     ("count", "poses must be 8 x [x, y, heading], got 7 poses", "poses"),
     ("width", "poses must be 8 x [x, y, heading], got 8 poses of widths [2, 3]", "poses"),
     ("unknown", "unknown scene token", "scene_token"),
@@ -188,8 +227,8 @@ def test_bad_submission_is_one_named_line_and_nothing_is_written(world_dataset, 
     poses = [p.tolist() for p in submission.poses[:3]]
     bad_scene = tokens[1]
     src = tmp_path / "bad.parquet"
-    if case == "nan":
-        poses[1][2][0] = float("nan")
+    if case in ("nan", "inf"):
+        poses[1][2][0] = float(case)
     elif case == "count":
         poses[1] = poses[1][:7]
     elif case == "width":

@@ -78,7 +78,7 @@ def test_bev_stage_shapes_schema_and_byte_identical_reruns(world_dataset, tmp_pa
 
 @pytest.fixture(scope="module")
 def tiny_vjepa2(tmp_path_factory) -> Path:
-    torch = pytest.importorskip("torch")
+    import torch
     from transformers import VJEPA2Config, VJEPA2Model
 
     torch.manual_seed(0)

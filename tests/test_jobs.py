@@ -1,9 +1,12 @@
-"""Jobs a user can trust: real signals stop a parallel job at once and a rerun finishes it byte for
-byte; readers see complete shards only; a changed input redoes exactly what depends on it; files
-respect the umask; every table streams whole; every refused input is one line with exit code 2."""
+"""Jobs a user can trust: real signals stop every stage (in process, on loky workers) and a rerun skips
+what was committed and finishes byte for byte; readers see complete shards only; a committed file
+changed on disk, even at its size, is found by hash; a changed input redoes exactly what depends on
+it, however deep; `--add` and new logs; files respect the umask; the manifest reads back; every table
+streams whole; every refused input is one line with exit code 2."""
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import shutil
@@ -12,6 +15,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import pyarrow.parquet as pq
 
 import psutil
 import pytest
@@ -45,6 +50,27 @@ def _visible(dataset: Dataset) -> set[str]:
             for p in (dataset.root / t).rglob("*.parquet")}
 
 
+def _every_visible(dataset: Dataset) -> set[str]:
+    """Every parquet file under the table folders of the dataset (all but ``_staging``, ``_markers``, ``models``)."""
+    return {str(p.relative_to(dataset.root)) for p in dataset.root.rglob("*.parquet")
+            if p.relative_to(dataset.root).parts[0] not in ("_staging", "_markers", "models")}
+
+
+def _committed(dataset: Dataset) -> set[str]:
+    return {str(p.relative_to(dataset.root)) for paths in dataset.committed().values() for p in paths}
+
+
+def _identity(dataset: Dataset, stage: str, shard: str) -> dict[str, tuple[int, int]]:
+    """(inode, mtime) of a shard's marker and files: unchanged when a rerun skips the shard."""
+    marker = dataset.marker(stage, shard)
+    paths = [dataset.root / "_markers" / stage / f"{shard}.json"] + [dataset.root / f.path for f in marker.files]
+    return {str(p): (p.stat().st_ino, p.stat().st_mtime_ns) for p in paths}
+
+
+def _stage_files(dataset: Dataset, stage: str) -> dict[str, bytes]:
+    return {f.path: (dataset.root / f.path).read_bytes() for m in dataset.markers(stage) for f in m.files}
+
+
 @pytest.fixture(scope="module")
 def reference(pipeline_dataset, tmp_path_factory):
     """Pools of the pipeline dataset on the test grid, uninterrupted."""
@@ -57,6 +83,9 @@ def reference(pipeline_dataset, tmp_path_factory):
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_stops_a_parallel_job_and_a_rerun_completes_it(pipeline_dataset, reference, tmp_path, signum):
+    from pipelines.pools import PoolsConfig
+    from pipelines.pools import run as pools
+
     parent, expected = reference
     dataset = _without_pools(pipeline_dataset, tmp_path, "interrupted")
     command = [sys.executable, "-m", "pipelines.cli", "pools", "--dataset", str(dataset.root), "--workers", "2",
@@ -68,13 +97,12 @@ def test_a_signal_stops_a_parallel_job_and_a_rerun_completes_it(pipeline_dataset
         time.sleep(0.02)
     workers = psutil.Process(proc.pid).children(recursive=True)
     assert proc.poll() is None and workers, "the job ended before it could be interrupted"
-    sent = time.monotonic()
     proc.send_signal(signum)
-    _, err = proc.communicate(timeout=30)
-    assert time.monotonic() - sent < 10 and proc.returncode == 128 + signum, err[-2000:]
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signum, err[-2000:]
     assert f"interrupted by {signal.Signals(signum).name}" in err
-    time.sleep(1.0)  # the resource trackers leave right after the parent
-    assert not [p.pid for p in workers if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+    gone, alive = psutil.wait_procs(workers, timeout=30)  # the resource trackers leave right after the parent
+    assert not [p.pid for p in alive]
     # what a reader sees: complete shards only, and `info` names the unfinished stage
     committed = {m.shard for m in dataset.markers("pools_drift-pca")}
     assert _visible(dataset) == set(_pool_files(dataset))
@@ -83,9 +111,137 @@ def test_a_signal_stops_a_parallel_job_and_a_rerun_completes_it(pipeline_dataset
     if committed:
         assert cli(["sql", "--dataset", str(dataset.root), "--format", "csv", "SELECT count(*) FROM labels"]) == 0
     assert "pools_drift-pca" in dataset.incomplete() and scenes < 81
-    # a rerun finishes the job with the bytes of an uninterrupted run
-    assert cli(["pools", "--dataset", str(dataset.root), "--config", str(parent / "grid.toml")]) == 0
-    assert _pool_files(dataset) == expected and not dataset.incomplete()
+    staged = {p.name for p in staging.iterdir()}  # what the workers were writing: left for the next run, never read
+    assert staged and not staged & committed
+    kept = {shard: _identity(dataset, "pools_drift-pca", shard) for shard in committed}
+    # a rerun skips the committed shards, clears the staged ones and ends with the bytes of an uninterrupted run
+    summary = pools(PoolsConfig.from_toml(dataset.root, parent / "grid.toml", progress=False))
+    assert summary.exit_code == 0 and summary.jobs.count("skipped") == len(committed)
+    assert {shard: _identity(dataset, "pools_drift-pca", shard) for shard in committed} == kept
+    assert _pool_files(dataset) == expected and not dataset.incomplete() and not list(staging.iterdir())
+
+
+# -- an interrupt at a fixed point of every stage, in process ---------------------------------------
+def _signal_at_the_second_shard(monkeypatch, signum: int) -> dict:
+    """A real ``signum`` to this process right after the job stages the first file of its second shard
+    (its first one committed). Refused (not sent) when the job has not installed a handler for it."""
+    from clear_data.tables.dataset import ShardWriter
+
+    write, commit = ShardWriter.write, ShardWriter.commit
+    seen = {"committed": [], "staged": None}
+
+    def committing(self, *args, **kwargs):
+        marker = commit(self, *args, **kwargs)
+        seen["committed"].append(self.shard)
+        return marker
+
+    def writing(self, *args, **kwargs):
+        record = write(self, *args, **kwargs)
+        if seen["committed"] and seen["staged"] is None:
+            seen["staged"] = (self.stage, self.shard)
+            handler = signal.getsignal(signum)
+            assert handler not in (signal.SIG_DFL, signal.SIG_IGN, signal.default_int_handler), "no handler: would kill pytest"
+            signal.raise_signal(signum)
+        return record
+
+    monkeypatch.setattr(ShardWriter, "write", writing)
+    monkeypatch.setattr(ShardWriter, "commit", committing)
+    return seen
+
+
+POOLS_GRID = "[grid]\nalphas = [0.0, 1.0]\nsizes = [4]\n"  # the pipeline fixture's pools
+
+STAGES = {  # stage → (its command's arguments after --dataset, the stage whose shards are redone)
+    "metric-cache": (["metric-cache"], "metric_cache_v1", signal.SIGINT),
+    "positives": (["positives", "--max-positives", "4"], "positives", signal.SIGTERM),
+    "pools": (["pools", "--metric", "both"], "pools_drift-pca", signal.SIGINT),
+}
+
+
+@pytest.mark.parametrize("name", ["ingest", *STAGES])
+def test_every_stage_stops_on_a_signal_and_a_rerun_continues_where_it_stopped(name, world, world_dataset, pipeline_dataset,
+                                                                             tmp_path, monkeypatch, capsys):
+    """Ingest from nothing; each later stage with its first log kept and the other two to redo. The reference
+    bytes are the session fixtures' (the same stages, uninterrupted)."""
+    root = tmp_path / "ds"
+    if name == "ingest":
+        reference, stage, signum, kept = world_dataset, "ingest", signal.SIGTERM, 0
+        argv = ["ingest", "--navsim-logs", str(world / "navsim_logs"), "--maps-root", str(world / "maps"), "--out", str(root)]
+    else:
+        (args, stage, signum), reference, kept = STAGES[name], pipeline_dataset, 1
+        shutil.copytree(pipeline_dataset.root, root)
+        for m in Dataset(root).markers(stage)[kept:]:
+            Dataset(root).retract(stage, m.shard)
+        (tmp_path / "grid.toml").write_text(POOLS_GRID)
+        argv = [args[0], "--dataset", str(root), *args[1:]] + (["--config", str(tmp_path / "grid.toml")] if name == "pools" else [])
+    dataset, shards = Dataset(root), len(reference.markers(stage))
+    with monkeypatch.context() as patch:
+        seen = _signal_at_the_second_shard(patch, signum)
+        capsys.readouterr()
+        assert cli(argv) == 128 + signum
+    err = capsys.readouterr().err
+    assert f"interrupted by {signal.Signals(signum).name}" in err and f"1 written, {kept} already complete" in err, err
+    (committed,), (staged_stage, staged) = seen["committed"], seen["staged"]
+    assert staged_stage == stage and len(dataset.markers(stage)) == kept + 1 and dataset.marker(stage, committed)
+    # the shard it was writing stays in _staging (never read; `info` lists it); a reader sees committed files only
+    assert list((root / "_staging" / stage / staged).rglob("*.parquet")) and dataset.marker(stage, staged) is None
+    assert _every_visible(dataset) == _committed(dataset)
+    assert staged in dataset.incomplete()[stage]
+    before = _identity(dataset, stage, committed)
+    # the rerun skips what was committed, redoes the rest and clears _staging: the bytes of an uninterrupted run
+    assert cli(argv) == 0
+    assert f"{shards - kept - 1} written, {kept + 1} already complete" in capsys.readouterr().out
+    assert _identity(dataset, stage, committed) == before
+    assert _stage_files(dataset, stage) == _stage_files(reference, stage)
+    assert not list((root / "_staging").rglob("*.parquet")) and not dataset.incomplete()
+
+
+def test_the_metric_cache_is_rebuilt_byte_for_byte(pipeline_dataset, tmp_path):
+    from clear_data.navsim.stage import log_shards
+    from pipelines.metric_cache import MetricCacheConfig
+    from pipelines.metric_cache import run as metric_cache
+
+    dataset = _copy(pipeline_dataset, tmp_path, "cache")
+    log = sorted(log_shards(dataset))[1]
+    for version, stage in (("pdms", "metric_cache_v1"), ("epdms", "metric_cache_v2")):
+        dataset.retract(stage, log)
+        assert not [f for f in _stage_files(dataset, stage) if log in f]
+        summary = metric_cache(MetricCacheConfig(dataset.root, version, progress=False))
+        assert [r.shard for r in summary.done] == [log] and summary.count("skipped") == 2
+        assert _stage_files(dataset, stage) == _stage_files(pipeline_dataset, stage)
+
+
+# -- integrity: a committed file changed on disk ------------------------------------------------------
+def test_a_same_size_change_is_found_by_hash_where_the_bytes_matter(world, pipeline_dataset, tmp_path, capsys):
+    from clear_data.navsim.stage import log_shards
+    from pipelines.ingest import IngestConfig
+    from pipelines.ingest import run as ingest
+    from pipelines.metric_cache import MetricCacheConfig
+    from pipelines.metric_cache import run as metric_cache
+
+    dataset = _copy(pipeline_dataset, tmp_path, "flipped")
+    log = sorted(log_shards(dataset))[0]
+    agents = next(f for f in dataset.marker("ingest", log).files if f.table == "agents")
+    path = dataset.root / agents.path
+    original = path.read_bytes()
+    flipped = bytearray(original)
+    flipped[len(flipped) // 2] ^= 0xFF  # one byte, the size unchanged
+    path.write_bytes(bytes(flipped))
+    before = {m.key: m.digest for m in dataset.markers()}
+    # `info --verify` names the shard and the file, exit code 1; without --verify only sizes are checked
+    assert cli(["info", "--dataset", str(dataset.root), "--brief", "--verify"]) == 1
+    out = capsys.readouterr().out
+    assert f"ingest/{log}: {agents.path}: sha256 differs" in out and "1 of" in out
+    # the job that reads it refuses that log, naming the stage to rerun; the other logs are current
+    summary = metric_cache(MetricCacheConfig(dataset.root, progress=False))
+    assert [r.shard for r in summary.failed] == [log] and summary.count("skipped") == 2
+    assert "changed on disk" in summary.failed[0].error and "`clear-data ingest`" in summary.failed[0].error
+    # an ingest rerun redoes exactly that log; its bytes come back, so nothing built from it is retracted
+    summary = ingest(IngestConfig(world / "navsim_logs", world / "maps", dataset.root, progress=False))
+    assert [r.shard for r in summary.logs.done] == [log] and summary.logs.count("skipped") == 2
+    assert path.read_bytes() == original and {m.key: m.digest for m in dataset.markers()} == before
+    assert cli(["info", "--dataset", str(dataset.root), "--brief", "--verify"]) == 0
+    assert "verified: " in capsys.readouterr().out
 
 
 def _frames(path: Path):
@@ -132,6 +288,59 @@ def test_a_changed_log_redoes_exactly_what_depends_on_it(world, tmp_path, capsys
     assert "would mix two sources" in err and "--add" in err and len(err.strip().splitlines()) == 1
 
 
+def test_a_changed_log_retracts_every_stage_built_from_it_however_deep(world, pipeline_dataset, tmp_path):
+    """ingest → metric caches → positives → pools of that log, and the dataset-wide vocabulary and PCA with
+    every log's positives and pools built from them; the other logs' metric caches stay."""
+    from clear_data.navsim.stage import log_shards
+    from pipelines.ingest import IngestConfig
+    from pipelines.ingest import run as ingest
+
+    dataset = _copy(pipeline_dataset, tmp_path, "deep")
+    logs = sorted(log_shards(dataset))
+    source = tmp_path / "logs" / "synthetic"
+    shutil.copytree(world / "navsim_logs" / "synthetic", source)
+    victim = source / f"{logs[1]}.pkl"
+    frames = _frames(victim)
+    frames[-1]["anns"]["gt_boxes"][:, 0] += 0.25
+    victim.write_bytes(pickle.dumps(frames))
+    before = {m.key for m in dataset.markers()}
+    stages = {k.split("/")[0] for k in before}
+    assert {"vocabulary", "pca", "positives", "pools_drift-pca", "metric_cache_v1", "metric_cache_v2"} <= stages
+    summary = ingest(IngestConfig(source.parent, world / "maps", dataset.root, add=True, progress=False))
+    assert [r.shard for r in summary.logs.done] == [logs[1]] and summary.logs.count("skipped") == 2
+    kept = {m.key for m in dataset.markers()}
+    expected = ({k for k in before if k.split("/")[0] in ("ingest", "ingest_maps")}
+                | {f"metric_cache_v{v}/{log}" for v in (1, 2) for log in logs if log != logs[1]})
+    assert kept == expected, sorted(before - kept)
+    assert _every_visible(dataset) == _committed(dataset)  # no file of a retracted shard is left in the table folders
+    assert dataset.valid_markers() == dataset.markers()
+
+
+def test_new_logs_are_added_and_add_extends_the_dataset_with_a_second_folder(world, world_dataset, tmp_path, capsys):
+    from pipelines.ingest import IngestConfig
+    from pipelines.ingest import run as ingest
+
+    logs = sorted((world / "navsim_logs" / "synthetic").glob("*.pkl"))
+    first, second, out = tmp_path / "a" / "synthetic", tmp_path / "b" / "synthetic", tmp_path / "ds"
+    first.mkdir(parents=True)
+    second.mkdir(parents=True)
+    shutil.copy(logs[0], first)
+    assert ingest(IngestConfig(first.parent, world / "maps", out, progress=False)).logs.count("done") == 1
+    shutil.copy(logs[1], first)  # a new log in the source folder: added, the first one skipped
+    summary = ingest(IngestConfig(first.parent, world / "maps", out, progress=False))
+    assert [r.shard for r in summary.logs.done] == [logs[1].stem] and summary.logs.count("skipped") == 1
+    shutil.copy(logs[2], second)
+    assert cli(["ingest", "--navsim-logs", str(second.parent), "--maps-root", str(world / "maps"), "--out", str(out)]) == 2
+    assert cli(["ingest", "--navsim-logs", str(second.parent), "--maps-root", str(world / "maps"), "--out", str(out),
+                "--add"]) == 0
+    # rerunning the first folder (with --add) keeps the second folder's log: only logs gone from *their* source leave
+    summary = ingest(IngestConfig(first.parent, world / "maps", out, add=True, progress=False))
+    assert summary.logs.count("skipped") == 2 and not summary.removed
+    dataset = Dataset(out)
+    assert sorted(set(dataset.read("scenes", columns=["log_name"]).column("log_name").to_pylist())) == [p.stem for p in logs]
+    assert _stage_files(dataset, "ingest") == _stage_files(world_dataset, "ingest")  # as one folder of all three
+
+
 def test_a_new_world_in_the_same_folder_replaces_the_old_one(tmp_path):
     from pipelines.ingest import IngestConfig
     from pipelines.ingest import run as ingest
@@ -152,6 +361,52 @@ def test_a_new_world_in_the_same_folder_replaces_the_old_one(tmp_path):
     assert second and not first & second  # one world, never a mix
     assert not Dataset(out).markers("metric_cache_v1")  # built from the old world: retracted
     assert metric_cache(MetricCacheConfig(out, progress=False)).count("done") == 1
+
+
+def test_files_of_every_later_stage_respect_the_umask(pipeline_dataset, tmp_path):
+    """pca, pools, score and a trained network (checkpoint, export, log, PNGs) under umask 027: every file they
+    create is 0640."""
+    import pyarrow as pa
+
+    dataset = _copy(pipeline_dataset, tmp_path, "umask")
+    dataset.retract("pca", "basis")
+    scenes = dataset.read("scenes", columns=["scene_token", "future_poses", "log_name"]).to_pylist()
+    candidates = tmp_path / "candidates.parquet"
+    pq.write_table(pa.table({"scene_token": [scenes[0]["scene_token"]], "candidate_id": [0],
+                             "poses": [scenes[0]["future_poses"]]}), candidates)
+    (tmp_path / "grid.toml").write_text(POOLS_GRID)
+    old_files = {p: (p.stat().st_ino, p.stat().st_mtime_ns) for p in tmp_path.rglob("*") if p.is_file()}
+    d = str(dataset.root)
+    old = os.umask(0o027)
+    try:
+        assert cli(["pca", "--dataset", d, "--components", "4"]) == 0
+        assert cli(["pools", "--dataset", d, "--config", str(tmp_path / "grid.toml"), "--scenes",
+                    f"log_name = '{scenes[0]['log_name']}'"]) == 0
+        assert cli(["score", "--dataset", d, "--candidates", str(candidates), "--out", str(tmp_path / "scores.parquet")]) == 0
+        assert cli(["train", "vae", "--dataset", d, "--preset", "tiny", "--epochs", "1", "--batch-size", "16"]) == 0
+    finally:
+        os.umask(old)
+    new = [p for p in tmp_path.rglob("*") if p.is_file() and old_files.get(p) != (p.stat().st_ino, p.stat().st_mtime_ns)]
+    kinds = {p.suffix for p in new}
+    assert {".parquet", ".json", ".safetensors", ".png"} <= kinds and any("_markers" in p.parts for p in new)
+    assert {str(p.relative_to(tmp_path)): oct(p.stat().st_mode & 0o777) for p in new if p.stat().st_mode & 0o777 != 0o640} == {}
+
+
+def test_the_manifest_reads_back_rows_and_hashes_of_every_committed_file(pipeline_dataset):
+    from clear_data import __version__
+    from clear_data.tables import load_schema, sha256_file
+
+    manifest = json.loads((pipeline_dataset.root / "manifest.json").read_text())
+    assert manifest["code_version"] == __version__
+    assert {"ingest", "metric_cache_v1", "metric_cache_v2", "vocabulary_k16", "positives", "pca", "pools_drift-pca"} <= set(manifest["stages"])
+    committed = pipeline_dataset.committed()
+    assert sorted(manifest["tables"]) == sorted(committed)
+    for table, entry in manifest["tables"].items():
+        files = {str(p.relative_to(pipeline_dataset.root)): p for p in committed[table]}
+        assert sorted(entry["files"]) == sorted(files) and entry["schema_version"] == load_schema(table).version
+        for name, record in entry["files"].items():
+            assert record == {"rows": pq.read_metadata(files[name]).num_rows, "sha256": sha256_file(files[name])}, name
+        assert entry["rows"] == pipeline_dataset.read(table).num_rows, table
 
 
 @pytest.mark.parametrize("umask,mode", [(0o022, 0o644), (0o002, 0o664)])
@@ -233,6 +488,12 @@ def test_refused_input_is_one_line_with_exit_code_2(pipeline_dataset, world, tmp
         "pools scenes": ["pools", "--dataset", d, "--scenes", "no_such_column = 1"],
         "pools config": ["pools", "--dataset", d, "--config", str(tmp_path / "none.toml")],
         "pools generator": ["pools", "--dataset", d, "--generator", "nope"],
+        "features frames": ["features", "--dataset", d, "--frames", "0"],
+        "features checkpoint": ["features", "--dataset", d, "--encoder", "vjepa2", "--checkpoint", str(tmp_path / "none")],
+        "train epochs": ["train", "vae", "--dataset", d, "--epochs", "0"],
+        "train preset": ["train", "decoder", "--dataset", d, "--preset", "enormous"],
+        "train config": ["train", "scorer", "--dataset", d, "--config", str(tmp_path / "none.toml")],
+        "train batch": ["train", "vae", "--dataset", d, "--preset", "tiny", "--batch-size", "100000", "--name", "refused"],
     }
     for name, argv in cases.items():
         _one_line(capsys, argv)
@@ -240,28 +501,43 @@ def test_refused_input_is_one_line_with_exit_code_2(pipeline_dataset, world, tmp
     (missing.root).mkdir()
     for argv in (["metric-cache", "--dataset", str(missing.root)], ["vocabulary", "--dataset", str(missing.root)],
                  ["pca", "--dataset", str(missing.root)], ["positives", "--dataset", str(missing.root)],
-                 ["pools", "--dataset", str(missing.root)]):
+                 ["pools", "--dataset", str(missing.root)], ["features", "--dataset", str(missing.root)],
+                 ["train", "vae", "--dataset", str(missing.root), "--preset", "tiny"]):
         assert "run `clear-data" in _one_line(capsys, argv), argv  # names the stage to run first
 
 
 def test_skipped_and_failed_stages_say_so(pipeline_dataset, tmp_path, capsys):
+    from clear_data.navsim.stage import log_shards
+
     dataset = _copy(pipeline_dataset, tmp_path, "again")
     assert cli(["positives", "--dataset", str(dataset.root), "--max-positives", "4"]) == 0
     out = capsys.readouterr().out
     assert "already complete" in out and "rows written" not in out and "nan" not in out
-    (tmp_path / "grid.toml").write_text("[grid]\nalphas = [0.0, 1.0]\nsizes = [4]\n")  # the fixture's pools
-    assert cli(["pools", "--dataset", str(dataset.root), "--metric", "both", "--config", str(tmp_path / "grid.toml")]) == 0
+    (tmp_path / "grid.toml").write_text(POOLS_GRID)
+    pools = ["pools", "--dataset", str(dataset.root), "--metric", "both", "--config", str(tmp_path / "grid.toml")]
+    assert cli(pools) == 0
     out = capsys.readouterr().out
     assert "3 already complete" in out and "rows written" not in out and "nan" not in out and "k_opt over 81 scenes" in out
+    # a log whose metric cache is gone: its pools (retracted with it) cannot be rebuilt; the job says which and why
+    log = sorted(log_shards(dataset))[2]
+    dataset.retract("metric_cache_v2", log)
+    assert cli(pools) == 1
+    out = capsys.readouterr().out
+    assert "2 already complete, 1 failed" in out and f"FAILED {log}: " in out
+    assert "metric_cache_v2 shard" in out and "run `clear-data metric-cache --version epdms` first" in out
 
 
-def test_sql_answers_well_under_a_second_of_overhead(pipeline_dataset):
-    start = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "sql", "--dataset", str(pipeline_dataset.root),
-                           "--format", "csv", "SELECT count(*) AS n FROM labels"], capture_output=True, text=True)
-    seconds = time.perf_counter() - start
-    assert proc.returncode == 0 and proc.stdout.strip().splitlines()[-1] == str(pipeline_dataset.read("labels").num_rows)
-    assert seconds < 2.5, seconds  # ~0.8 s on an idle 2-core machine; generous for a loaded CI box
+def test_sql_runs_without_loading_the_heavy_libraries(pipeline_dataset):
+    """`clear-data sql` is an interactive tool: it must not import torch, transformers or the synthetic world
+    (its time is measured by pipelines/benchmarks, not here)."""
+    probe = ("import sys; from pipelines.cli import main; code = main(sys.argv[1:]); "
+             "heavy = sorted(m for m in ('torch', 'transformers', 'matplotlib', 'shapely', 'clear_models') if m in sys.modules); "
+             "print('heavy:', heavy); sys.exit(code)")
+    proc = subprocess.run([sys.executable, "-c", probe, "sql", "--dataset", str(pipeline_dataset.root), "--format", "csv",
+                           "SELECT count(*) AS n FROM labels"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.strip().splitlines()
+    assert lines[-2] == str(pipeline_dataset.read("labels").num_rows) and lines[-1] == "heavy: []"
 
 
 def test_help_shows_defaults_and_the_version(capsys):

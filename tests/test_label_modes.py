@@ -8,6 +8,7 @@ import shutil
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from tests.conftest import assert_same_scores
 
 from clear_data.labels.progress import gen_gt_progress, normalised_progress
 from clear_data.labels.score import score_entries
@@ -55,10 +56,6 @@ def set_a_cached(set_a_dataset, tmp_path_factory):
     return Dataset(root)
 
 
-def _share(a, b) -> float:
-    return float(np.mean(np.isclose(np.asarray(a, float), np.asarray(b, float), rtol=0, atol=1e-6, equal_nan=True)))
-
-
 def test_official_mode_equals_the_conformance_sets(set_a, set_a_cached):
     candidates = pq.read_table(set_a / "candidates.parquet").to_pandas()
     v1 = pq.read_table(set_a / "expected.parquet").to_pandas().set_index(["scene_token", "candidate_id"])
@@ -84,17 +81,17 @@ def test_official_mode_equals_the_conformance_sets(set_a, set_a_cached):
                 ours["gen_gt"].update({(token, i): (gen_gt.values["ep"], n) for n, i in enumerate(ids)})
     keys = list(v1.index)
     for column in ("nc", "dac", "ddc", "ep", "ttc", "comfort", "pdms"):
-        assert _share([ours["pdms"][k][0][column][ours["pdms"][k][1]] for k in keys], v1[column]) >= 0.999, column
+        assert_same_scores([ours["pdms"][k][0][column][ours["pdms"][k][1]] for k in keys], v1[column], column)
     for column in ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc"):
-        assert _share([ours["epdms"][k][0][column][ours["epdms"][k][1]] for k in keys], v2.loc[keys, column]) >= 0.999, column
-    assert _share([ours["epdms"][k][0]["epdms"][ours["epdms"][k][1]] for k in keys], v2.loc[keys, "epdms_ec_nan"]) >= 0.999
+        assert_same_scores([ours["epdms"][k][0][column][ours["epdms"][k][1]] for k in keys], v2.loc[keys, column], column)
+    assert_same_scores([ours["epdms"][k][0]["epdms"][ours["epdms"][k][1]] for k in keys], v2.loc[keys, "epdms_ec_nan"], "epdms")
     paired = [k for k in keys if k in ours["ec"]]
     at = {k: n for k, (_, n) in ours["epdms"].items()}
-    assert _share([ours["ec"][k]["ec"][at[k]] for k in paired], v2.loc[paired, "ec"]) >= 0.999
+    assert_same_scores([ours["ec"][k]["ec"][at[k]] for k in paired], v2.loc[paired, "ec"], "ec")
     # gen_gt from the official scorer's own operands: raw progress, unfiltered product, PDM-Closed's masked progress
     o = v2.loc[keys]
     product = o.raw_nc * o.raw_dac * o.raw_ddc * o.raw_tlc
     reference = o.progress_raw_pdm * o.pdmc_nc * o.pdmc_dac * o.pdmc_ddc * o.pdmc_tlc
     expected = [gen_gt_progress(np.array([p]), np.array([m]), r)[0] for p, m, r in zip(o.progress_raw_pred, product, reference)]
     expected = np.where(o.human_filter_applied & (o.human_ep == 0), 1.0, expected)
-    assert _share([ours["gen_gt"][k][0][ours["gen_gt"][k][1]] for k in keys], expected) >= 0.999
+    assert_same_scores([ours["gen_gt"][k][0][ours["gen_gt"][k][1]] for k in keys], expected, "gen_gt ep")

@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from clear_models.llm.hidden import extract_hidden  # noqa: E402
-from clear_models.llm.model import build_model, load_base, model_hash, save_model  # noqa: E402
-from clear_models.llm.sequences import IGNORE_INDEX, answer_tokens, collate, encode_example  # noqa: E402
-from clear_models.llm.tokenizer import IM_END, chat_completion, chat_prefix, load_tokenizer, train_tokenizer  # noqa: E402
+from clear_data.errors import ConfigError
+from clear_models.llm.hidden import extract_hidden
+from clear_models.llm.model import build_model, load_base, model_hash, save_model
+from clear_models.llm.sequences import IGNORE_INDEX, answer_tokens, collate, encode_example
+from clear_models.llm.tokenizer import IM_END, chat_completion, chat_prefix, load_tokenizer, train_tokenizer
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -140,5 +140,5 @@ def test_checkpoint_round_trip_text_and_vl(tokenizer, tmp_path):
     with torch.no_grad():
         expected = vl(input_ids=ids).logits
         assert torch.allclose(text_tower(input_ids=ids).logits, expected, atol=1e-5)
-    with pytest.raises(Exception, match="config.json"):
+    with pytest.raises(ConfigError, match="no config.json"):
         load_base(tmp_path / "missing")

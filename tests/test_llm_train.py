@@ -17,22 +17,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from clear_data.errors import ConfigError, SchemaError  # noqa: E402
-from clear_data.qa.prompt import HEADER, PromptView, view_prompt  # noqa: E402
-from clear_data.tables import Dataset, load_schema  # noqa: E402
-from clear_models.llm.config import LlmConfig  # noqa: E402
-from clear_models.llm.corpus import QaItem, balance_repeats, load_qa_corpus  # noqa: E402
-from clear_models.llm.evaluate import greedy_answers, score  # noqa: E402
-from clear_models.llm.model import build_model, load_base, model_hash, save_model  # noqa: E402
-from clear_models.llm.sequences import IGNORE_INDEX, collate, encode_example, encode_examples  # noqa: E402
-from clear_models.llm.task import LlmTask, QaBatches, prompt_units, tokenizer_texts  # noqa: E402
-from clear_models.llm.tokenizer import train_tokenizer  # noqa: E402
-from clear_models.train.distributed import Processes  # noqa: E402
-from pipelines.cli import main as cli  # noqa: E402
-from pipelines.qa import read_templates  # noqa: E402
+from clear_data.errors import ConfigError, SchemaError
+from clear_data.qa.prompt import HEADER, PromptView, view_prompt
+from clear_data.tables import Dataset, load_schema
+from clear_data.tables.files import current_umask
+from clear_models.llm.config import LlmConfig
+from clear_models.llm.corpus import QaItem, balance_repeats, load_qa_corpus
+from clear_models.llm.evaluate import greedy_answers, score
+from clear_models.llm.model import build_model, load_base, model_hash, save_model
+from clear_models.llm.sequences import IGNORE_INDEX, collate, encode_example, encode_examples
+from clear_models.llm.task import LlmTask, QaBatches, prompt_units, tokenizer_texts
+from clear_models.llm.tokenizer import train_tokenizer
+from clear_models.train.distributed import Processes
+from pipelines.cli import main as cli
+from pipelines.qa import read_templates
 
 DEFAULTS = Path(__file__).resolve().parents[1] / "pipelines" / "configs" / "train_llm.toml"
 
@@ -262,6 +262,8 @@ def test_train_llm_job_reports_exports_and_resumes_bit_identically(trained, corp
     assert metrics["heldout"]["heldout_ppl"] > 1 and 0 <= metrics["heldout"]["heldout_unparsed"] <= 1
     for name in ("qa_accuracy.png", "curves.png", "train_log.parquet", "tokenizer/tokenizer.json", "llm.json"):
         assert (run / name).is_file(), name
+    mode = 0o666 & ~current_umask()  # safetensors alone would make its files 0600
+    assert {str(p): oct(p.stat().st_mode & 0o777) for p in run.rglob("*.safetensors") if p.stat().st_mode & 0o777 != mode} == {}
     model, tokenizer = load_base(run)
     record = json.loads((run / "llm.json").read_text())
     assert model_hash(model) == record["hash"] == metrics["model"]["hash"]

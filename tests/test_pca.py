@@ -135,9 +135,12 @@ def test_stage_table_round_trip(set_a_dataset, tmp_path):
     train = experts.poses[~heldout_mask(experts.scene_token, 0.3)]
     refit = fit_pca(train, variance_target=0.995)
     assert basis.components.tobytes() == refit.components.tobytes() and basis.mean.tobytes() == refit.mean.tobytes()
-    first = dataset.files("pca_basis")[0].read_bytes()
-    run(PcaConfig(root, heldout_fraction=0.3))
-    assert dataset.files("pca_basis")[0].read_bytes() == first
+    path = dataset.files("pca_basis")[0]
+    first = path.read_bytes()
+    assert run(PcaConfig(root, heldout_fraction=0.3)).train is None and path.read_bytes() == first  # current: not redone
+    dataset.retract("pca", "basis")
+    assert not path.exists() and run(PcaConfig(root, heldout_fraction=0.3)).train is not None
+    assert path.read_bytes() == first  # fitted again from the same inputs: the same bytes
     fixed = run(PcaConfig(root, n_components=2, heldout_fraction=0.3))
     assert fixed.n_components == 2 and dataset.read("pca_basis").column("variance_target").null_count == 1
 

@@ -19,8 +19,9 @@ from clear_data.pdm.closed.centerline import centerline_lanes, discrete_centerli
 from clear_data.pdm.closed.forecast import closed_observation
 from clear_data.pdm.closed.planner import pdm_closed_trajectory
 from clear_data.pdm.closed.route import bfs_roadblocks, correct_route, load_route
-from clear_data.pdm.config import NAVSIM_V1, NAVSIM_V2
+from clear_data.pdm.config import NAVSIM_V1
 from clear_data.pdm.records import SceneInputs
+from clear_data.pdm.versions import EPDMS, PDMS
 from clear_data.pdm.spatial.drivable import build_drivable_map
 from clear_data.pdm.spatial.path import PDMPath
 
@@ -82,15 +83,15 @@ def test_official_trajectory_is_one_of_the_unrolled_proposals(closed_set):
             assert error.min() <= 1e-9, (scene.token, error.min())
 
 
-@pytest.mark.parametrize("config", [NAVSIM_V1, NAVSIM_V2], ids=["v1", "v2"])
-def test_pdm_closed_trajectory_matches_official(closed_set, config):
-    pytest.importorskip("clear_data.pdm.scoring.closed_scoring")
+@pytest.mark.parametrize("version", [PDMS, EPDMS], ids=["v1", "v2"])
+def test_pdm_closed_trajectory_matches_official(closed_set, version):
     scenes, maps, expected, expected_v2 = closed_set
-    table = expected if config is NAVSIM_V1 else expected_v2
+    table = expected if version is PDMS else expected_v2
     for scene in scenes:
         map_api = maps[scene.map_location]
         ego = scene.ego_state(0)
-        result = pdm_closed_trajectory(scene, map_api, build_drivable_map(map_api, ego_center_pose(ego.rear_axle)[:2]), config)
+        drivable = build_drivable_map(map_api, ego_center_pose(ego.rear_axle)[:2])
+        result = pdm_closed_trajectory(scene, map_api, drivable, version.config, version.proposal_scorer)
         want = table[scene.token]
         assert np.array_equal(result.time_us, want["pdm_closed_time_us"]), scene.token
         assert np.abs(result.poses - np.asarray(want["pdm_closed_rear_axle"])).max() <= 1e-9, (scene.token, result.proposal_index)
@@ -196,6 +197,9 @@ def test_free_road_accelerates_to_the_speed_limit_along_the_centreline():
     assert result.poses[1, 0] - result.poses[0, 0] == pytest.approx(0.8)
     assert result.poses[2, 0] - result.poses[1, 0] == pytest.approx(0.1 * (8.0 - 0.3))
     assert np.array_equal(result.time_us, 1_000_000 + 100_000 * np.arange(51))
+    # then the IDM's free-road term: speed rises every step towards the 10 m/s limit and never passes it
+    speed = np.diff(result.poses[:, 0]) / 0.1  # (50,) m/s
+    assert np.all(np.diff(speed[1:]) > 0) and 9.9 < speed[-1] <= 10.0, speed[-5:]
 
 
 def test_stopped_lead_vehicle_is_followed_and_never_reached():

@@ -10,6 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
+from clear_data.errors import ConfigError
 from clear_data.tables import load_schema
 from clear_models.scheduler.config import SchedulerConfig
 from clear_models.scheduler.model import scheduler_loss
@@ -42,7 +43,7 @@ def test_scheduler_targets_hard_soft_and_values():
     assert target[0, 0] > 0.2 and target[0, 2] < 1e-6  # a near-tie shares the mass; a bad scheme gets none
     both, terms = scheduler_loss(logits, values, k_opt, values, SchedulerConfig(value_weight=1.0))
     assert terms["value_mse"] == 0 and torch.isclose(both, hard)
-    with pytest.raises(Exception):
+    with pytest.raises(ConfigError, match="the value head must be trained"):
         SchedulerConfig(decision="values")  # the value head must be trained to decide by it
 
 
@@ -91,6 +92,23 @@ def test_planner_is_deterministic(planned, tmp_path):
     a = pq.read_table(planned / "plans" / "adaptive.parquet")
     assert a.equals(pq.read_table(again))
     assert (planned / "models" / "scheduler" / "default" / "k_opt_confusion.png").is_file()
+
+
+@pytest.mark.parametrize("model, batch", [("scheduler", "16"), ("scorer", "8")])
+def test_a_stopped_and_resumed_run_ends_with_the_fixture_runs_weights(planned, tmp_path, model, batch):
+    """The fixture's settings, stopped mid-epoch 2 and resumed: the weights of the uninterrupted run, byte for byte."""
+    import json
+
+    root = tmp_path / "ds"
+    shutil.copytree(planned, root)
+    runs = root / "models" / model
+    steps = json.loads((runs / "default" / "metrics.json").read_text())["steps"]
+    argv = ["train", model, "--dataset", str(root), "--preset", "tiny", "--epochs", "2", "--config", str(root / "visual.toml"),
+            "--batch-size", batch, "--name", "cut"]
+    assert cli(argv + ["--max-steps", str(steps // 2 + 1)]) == 0
+    assert not (runs / "cut" / "model.safetensors").exists()
+    assert cli(argv) == 0
+    assert (runs / "cut" / "model.safetensors").read_bytes() == (runs / "default" / "model.safetensors").read_bytes()
 
 
 def test_report_measures_every_row_on_the_held_out_scenes(planned):

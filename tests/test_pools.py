@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import ray
 
 from clear_data.errors import ConfigError, SceneError, SchemaError, ShapeError
 from clear_data.pools import SchemeGrid, k_opt
@@ -89,9 +90,15 @@ def _config(root, tokens, **kw):
 
 
 def _files(dataset: Dataset) -> dict[str, bytes]:
-    """Every committed pools output file (parquet) by relative path."""
-    files = [p for table in TABLES for p in dataset.files(table)] + list((dataset.root / "failures" / "stage=pools").glob("*.parquet"))
+    """Every committed pools output file (parquet) by relative path, as the markers list them."""
+    files = [dataset.root / f.path for m in dataset.markers("pools_drift-pca") for f in m.files]
     return {str(p.relative_to(dataset.root)): p.read_bytes() for p in files}
+
+
+def _globbed(dataset: Dataset) -> dict[str, bytes]:
+    """Every pools file a reader of the table folders finds (``pl.scan_parquet("DATASET/candidates/**")``, …)."""
+    folders = [dataset.root / t for t in TABLES] + [dataset.root / "failures" / "stage=pools_drift-pca"]
+    return {str(p.relative_to(dataset.root)): p.read_bytes() for folder in folders for p in sorted(folder.rglob("*.parquet"))}
 
 
 @pytest.fixture(scope="module")
@@ -167,19 +174,36 @@ def test_rerun_skips_and_second_run_gives_identical_bytes(small, base, tmp_path)
 
 
 _CHILD = """
-import sys, json
+import json, os, signal, sys
 from clear_data.pools.schemes import SchemeGrid
+from clear_data.tables import dataset as tables
 from pipelines.pools import PoolsConfig, run
 a = json.loads(sys.argv[1])
+write, write_json = tables.ShardWriter.write, tables.write_json
+
+def staged(self, table, data, partition=None, name=None):  # SIGKILL once the first part file is staged
+    record = write(self, table, data, partition, name)
+    if a["at"] == "staged" and table == "labels":
+        os.kill(os.getpid(), signal.SIGKILL)
+    return record
+
+def marker(path, value):  # SIGKILL after the second log's files are moved into place, before its marker
+    if a["at"] == "moved" and "_markers" in str(path) and value["shard"] == a["second"]:
+        os.kill(os.getpid(), signal.SIGKILL)
+    write_json(path, value)
+
+tables.ShardWriter.write, tables.write_json = staged, marker
 run(PoolsConfig.from_toml(a["root"], scenes=a["scenes"], progress=False, scenes_per_file=2,
                           grid=SchemeGrid(tuple(a["alphas"]), tuple(a["sizes"]))))
 """
 
 
-def test_killed_job_shows_nothing_and_resumes_to_identical_bytes(small, base, tmp_path):
-    """SIGKILL (no cleanup at all) once the first part file is staged: readers see no pools; a rerun completes."""
+@pytest.mark.parametrize("at", ["staged", "moved"])
+def test_killed_job_shows_nothing_partial_and_resumes_to_identical_bytes(small, base, tmp_path, at):
+    """SIGKILL (no cleanup at all) at a fixed point: once the first part file is staged, or between moving the
+    second log's files into place and writing its marker. A glob of the table folders sees no partial shard (only a
+    complete, unmarked one in the second case, which the dataset's readers ignore); a rerun completes the job."""
     import signal
-    import time
 
     from clear_data.pools import pools_stage
     from pipelines.pools import run
@@ -187,36 +211,72 @@ def test_killed_job_shows_nothing_and_resumes_to_identical_bytes(small, base, tm
     POOLS = pools_stage("drift-pca")
 
     dataset, cached, spare, _ = small
+    first, second = sorted(m.shard for m in dataset.markers(POOLS.name))
     killed = _copy(base[0], tmp_path, "killed")
-    args = json.dumps({"root": str(killed.root), "scenes": _in(cached + (spare,)), "alphas": SMALL.alphas, "sizes": SMALL.sizes})
-    proc = subprocess.Popen([sys.executable, "-c", _CHILD, args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    args = json.dumps({"root": str(killed.root), "scenes": _in(cached + (spare,)), "alphas": SMALL.alphas, "sizes": SMALL.sizes,
+                       "at": at, "second": second})
+    proc = subprocess.run([sys.executable, "-c", _CHILD, args], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
     staging = killed.root / "_staging" / POOLS.name
-    deadline = time.monotonic() + 240
-    while not list(staging.rglob("*__part00000.parquet")) and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=30)
-    assert proc.returncode == -signal.SIGKILL
-    assert not killed.markers(POOLS.name) and not _files(killed) and not killed.has_table("labels")
-    assert killed.incomplete().get(POOLS.name)  # `info` lists the staged shard
+    if at == "staged":
+        assert not killed.markers(POOLS.name) and not _globbed(killed) and not killed.has_table("labels")
+        assert [p.name for p in staging.iterdir()] == [first]
+    else:
+        assert [m.shard for m in killed.markers(POOLS.name)] == [first]
+        assert set(_globbed(killed)) - set(_files(killed)) == {p for p in _files(dataset) if second in p}  # whole
+        assert {str(p.relative_to(killed.root)) for t in TABLES for p in killed.files(t)} == {
+            p for p in _files(killed) if "failures" not in p}
+    assert killed.incomplete().get(POOLS.name) == [first if at == "staged" else second]  # `info` lists the shard
     summary = run(_config(killed.root, cached + (spare,)))
-    assert summary.jobs.count("done") == 2 and not list(staging.rglob("*.parquet"))
-    assert _files(killed) == _files(dataset)
+    assert summary.jobs.count("done") == (2 if at == "staged" else 1) and not list(staging.rglob("*.parquet"))
+    assert _globbed(killed) == _files(killed) == _files(dataset)
 
 
-def test_ray_backend_gives_identical_bytes(small, base, tmp_path):
-    ray = pytest.importorskip("ray")
+@pytest.fixture(scope="module")
+def ray_session():
+    ray.init(num_cpus=2, include_dashboard=False)
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_backend_gives_identical_bytes(small, base, tmp_path, ray_session):
     from pipelines.pools import run
 
     dataset, cached, spare, _ = small
     other = _copy(base[0], tmp_path, "ray")
-    ray.init(num_cpus=2, include_dashboard=False)
-    try:
-        summary = run(_config(other.root, cached + (spare,), backend="ray", workers=2))
-    finally:
-        ray.shutdown()
+    summary = run(_config(other.root, cached + (spare,), backend="ray", workers=2))
     assert summary.jobs.count("done") == 2
-    assert _files(other) == _files(dataset)
+    assert _files(other) == _files(dataset) == _globbed(other)
+
+
+def test_a_signal_stops_the_ray_backend_and_a_rerun_continues(small, base, tmp_path, ray_session, monkeypatch):
+    """SIGINT to the driver as Ray reports the first finished log: the rest is cancelled, the finished log kept
+    and skipped by the rerun."""
+    import signal
+
+    from clear_data.errors import JobInterrupted
+    from pipelines.pools import run
+
+    dataset, cached, spare, _ = small
+    other = _copy(base[0], tmp_path, "ray_stopped")
+    wait = ray.wait
+
+    def reported(refs, **kwargs):
+        done, rest = wait(refs, **kwargs)
+        if done:
+            signal.raise_signal(signal.SIGINT)
+        return done, rest
+
+    monkeypatch.setattr(ray, "wait", reported)
+    with pytest.raises(JobInterrupted) as stopped:
+        run(_config(other.root, cached + (spare,), backend="ray", workers=2))
+    monkeypatch.undo()
+    assert stopped.value.exit_code == 130 and stopped.value.summary.pending
+    committed = [m.shard for m in other.markers("pools_drift-pca")]
+    assert 1 <= len(committed) < 2 and set(_globbed(other)) == set(_files(other))
+    summary = run(_config(other.root, cached + (spare,)))
+    assert summary.jobs.count("skipped") == len(committed) and summary.jobs.count("done") == 2 - len(committed)
+    assert _files(other) == _files(dataset) == _globbed(other)
 
 
 def test_loky_workers_give_identical_bytes(small, base, tmp_path):

@@ -111,9 +111,26 @@ def test_fps_guarantee_on_random_points():
     nearest = np.min([mean_waypoint_distance(poses, c) for c in chosen], axis=0)  # (300,)
     assert cover == pytest.approx(nearest.max())
     assert pair.min() >= radii[-1] >= cover > 0
-    # brute force over every 12-subset is out of reach; the 2-approximation bound is checked on a planted case
     same = farthest_point_sampling(poses, 12, start=7)
     assert same[0].tobytes() == picks.tobytes() and same[1].tobytes() == radii.tobytes()
+
+
+def test_fps_cover_is_within_twice_the_best_k_subset():
+    """Gonzalez's bound, by brute force: from any start, the FPS cover radius is at most twice the smallest cover
+    radius of any k-subset (mean waypoint distance is a metric)."""
+    import itertools
+
+    rng = np.random.default_rng(0)
+    centres, spread = np.array([[0, 0], [30, 0], [0, 40], [60, 60]], float), np.array([0.5, 2.0, 4.0, 8.0])
+    cluster = np.repeat(np.arange(4), 4)  # four clusters of four, each wider than the last
+    poses = np.zeros((16, 8, 3))
+    poses[..., :2] = centres[cluster][:, None] + rng.normal(0, 1, (16, 8, 2)) * spread[cluster][:, None, None]
+    distance = np.stack([mean_waypoint_distance(poses, p) for p in poses])  # (16, 16)
+    for k in (3, 4, 5):
+        best = min(distance[:, list(subset)].min(axis=1).max() for subset in itertools.combinations(range(16), k))
+        for start in range(16):
+            _, _, cover = farthest_point_sampling(poses, k, start=start)
+            assert best <= cover <= 2 * best, (k, start, cover, best)
 
 
 def test_fps_planted_clusters_one_pick_each():

@@ -66,6 +66,7 @@ def test_epdms_output_contract(world_dataset, scenes, tmp_path):
 
 @pytest.mark.parametrize("case, message", [
     ("nan", "pose 2 is"),
+    ("inf", "pose 2 is"),
     ("count", "poses must be 8 x [x, y, heading] (got 7 poses)"),
     ("unknown", "unknown scene token"),
     ("duplicate", "duplicate of row 0"),
@@ -74,9 +75,9 @@ def test_malformed_input_named_error_nothing_written(world_dataset, scenes, tmp_
     token = scenes[0]["scene_token"]
     good = scenes[0]["future_poses"]
     tokens, ids, poses = [token, token, token], [0, 1, 2], [good, good, good]
-    if case == "nan":
+    if case in ("nan", "inf"):
         poses[1] = [list(p) for p in good]
-        poses[1][2][1] = float("nan")
+        poses[1][2][1] = float(case)
     elif case == "count":
         poses[2] = good[:7]
     elif case == "unknown":

@@ -105,9 +105,12 @@ def test_stage_writes_declared_table(set_a_dataset, tmp_path):
     assert table.num_rows == 4 and set(table.column("size").to_pylist()) == {4}
     assert sum(table.column("cluster_size").to_pylist()) == summary.trajectories == 14
     assert set(table.column("maneuver").to_pylist()) <= set(MANEUVER_NAMES)
-    first = dataset.files("vocabulary")[0].read_bytes()
-    run(config)
-    assert dataset.files("vocabulary")[0].read_bytes() == first  # rerun: same bytes
+    path = dataset.files("vocabulary")[0]
+    first = path.read_bytes()
+    assert run(config).skipped and path.read_bytes() == first  # current: not redone
+    dataset.retract("vocabulary", "k4")
+    assert not path.exists() and not run(config).skipped
+    assert path.read_bytes() == first  # built again from the same inputs: the same bytes
     assert "vocabulary_k4" in dataset.manifest()["stages"]
     with pytest.raises(NoDataError):
         run(VocabularyConfig(root, size=4096))

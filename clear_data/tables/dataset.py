@@ -12,6 +12,13 @@ the shard, just before its marker: ``pl.scan_parquet("DATASET/<table>/**/*.parqu
 and pyarrow on the documented paths see complete shards only. A job killed at any moment leaves
 at most a staging folder, which the next attempt at that shard clears. Readers here also ignore
 files no valid marker lists (a kill between the move and the marker).
+
+What is checked, and when: every read checks that each file a marker lists is in place with the
+size it recorded (a ``stat``, no read). The sha256 it recorded is checked where a job relies on
+the bytes: when a stage decides whether its shard is current (a changed file makes the shard
+stale, so the rerun redoes it) and when a job takes a shard as its input (``upstream``: refused,
+naming the stage to rerun), and by :meth:`Dataset.verify` (``clear-data info --verify``). Each
+file is hashed once per process while its (inode, size, mtime, ctime) stay the same.
 """
 
 from __future__ import annotations
@@ -33,6 +40,15 @@ from clear_data.tables.schema import TableSchema, load_schema
 MANIFEST = "manifest.json"
 STAGING_DIR = "_staging"
 SHARD_SUFFIX = ".parquet"
+
+_HASHED: dict[tuple, str] = {}  # (path, device, inode, size, mtime_ns, ctime_ns) → sha256: a file is hashed once per process
+
+
+def _sha256_once(path: Path, st: os.stat_result) -> str:
+    key = (str(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+    if key not in _HASHED:
+        _HASHED[key] = sha256_file(path)
+    return _HASHED[key]
 
 
 def read_validated(path: Path, schema: TableSchema, *, partitioned: bool, columns: list[str] | None = None) -> pa.Table:
@@ -65,10 +81,11 @@ class Dataset:
         return ShardWriter(self, stage, shard)
 
     # -- markers ----------------------------------------------------------------------------
-    def marker(self, stage: str, shard: str) -> Marker | None:
-        """The shard's marker if every file it lists is in place with its size, else None."""
+    def marker(self, stage: str, shard: str, verify: bool = False) -> Marker | None:
+        """The shard's marker if every file it lists is in place with its size (and, with ``verify``, its
+        sha256), else None."""
         marker = read_marker(marker_path(self.root, stage, shard))
-        return marker if marker is not None and self._intact(marker) else None
+        return marker if marker is not None and not self.altered(marker, verify) else None
 
     def markers(self, stage: str | None = None) -> list[Marker]:
         """Every marker on disk (of ``stage``), valid or not, in (stage, shard) order."""
@@ -78,16 +95,21 @@ class Dataset:
         return [m for m in found if m is not None]
 
     def is_current(self, stage: str, shard: str, inputs: dict[str, str]) -> bool:
-        """The shard is complete and was built from exactly ``inputs``."""
-        marker = self.marker(stage, shard)
-        return marker is not None and marker.inputs == inputs
+        """The shard is complete, its files hold the bytes its marker recorded (sha256) and it was built
+        from exactly ``inputs``: what a rerun may skip."""
+        marker = read_marker(marker_path(self.root, stage, shard))
+        return marker is not None and marker.inputs == inputs and not self.altered(marker, verify=True)
 
     def upstream(self, stage: str, shard: str, command: str) -> dict[str, str]:
         """The input entry for an upstream shard: ``{"<stage>/<shard>": digest}``, or a named error naming
-        the command that builds it."""
-        marker = self.marker(stage, shard)
+        the command that builds it (the shard is missing, or its files no longer hold the bytes it recorded)."""
+        marker = read_marker(marker_path(self.root, stage, shard))
         if marker is None:
             raise NoDataError(f"{self.root}: {stage} shard {shard!r} is not complete; run `{command}` first")
+        altered = self.altered(marker, verify=True)
+        if altered:
+            raise NoDataError(f"{self.root}: {stage} shard {shard!r} changed on disk after it was committed "
+                              f"({altered[0]}); rerun `{command}` to rebuild it")
         return {marker.key: marker.digest}
 
     def retract(self, stage: str, shard: str) -> list[str]:
@@ -136,12 +158,30 @@ class Dataset:
 
         return [m for m in raw if ok(m.key)]
 
-    def _intact(self, marker: Marker) -> bool:
+    def altered(self, marker: Marker, verify: bool = False) -> list[str]:
+        """What differs between the marker's files and the disk: missing, size and, with ``verify``,
+        sha256 (one line per file; empty when the shard is intact)."""
+        out = []
         for f in marker.files:
             target = self.root / f.path
-            if not target.is_file() or target.stat().st_size != f.bytes:
-                return False
-        return True
+            try:
+                st = target.stat()
+            except FileNotFoundError:
+                out.append(f"{f.path}: missing")
+                continue
+            if st.st_size != f.bytes:
+                out.append(f"{f.path}: {st.st_size} bytes, committed {f.bytes}")
+            elif verify and _sha256_once(target, st) != f.sha256:
+                out.append(f"{f.path}: sha256 differs from the committed one (same size)")
+        return out
+
+    def _intact(self, marker: Marker) -> bool:
+        return not self.altered(marker)
+
+    def verify(self) -> dict[str, list[str]]:
+        """Every marker's files hashed against the sha256 it recorded: ``"<stage>/<shard>"`` → what differs
+        (only shards with a difference)."""
+        return {m.key: altered for m in self.markers() if (altered := self.altered(m, verify=True))}
 
     # -- reading ----------------------------------------------------------------------------
     def committed(self) -> dict[str, list[Path]]:

@@ -9,9 +9,27 @@ from clear_data.tables.dataset import Dataset
 from clear_data.tables.schema import load_schema
 
 
-def describe(dataset: Dataset, schemas: bool = True) -> str:
+def _exists(dataset: Dataset) -> None:
     if not dataset.root.is_dir():
         raise NoDataError(f"{dataset.root}: no such dataset directory")
+
+
+def verify_report(dataset: Dataset) -> tuple[str, bool]:
+    """Every committed file hashed against the sha256 its marker recorded → (report, all match)."""
+    _exists(dataset)
+    altered = dataset.verify()
+    markers = dataset.markers()
+    if not altered:
+        files = sum(len(m.files) for m in markers)
+        return f"verified: {files} files of {len(markers)} shards hold the bytes their markers recorded (sha256)", True
+    lines = [f"changed on disk after they were committed: {len(altered)} of {len(markers)} shards "
+             "(rerun their stage to rebuild them)"]
+    lines += [f"  {key}: {problem}" for key, problems in altered.items() for problem in problems]
+    return "\n".join(lines), False
+
+
+def describe(dataset: Dataset, schemas: bool = True) -> str:
+    _exists(dataset)
     manifest = dataset.manifest()
     lines = [f"dataset {dataset.root}  (code {manifest.get('code_version', '?')})"]
     incomplete = dataset.incomplete()

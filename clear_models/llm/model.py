@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 
 from clear_data.errors import ConfigError
+from clear_data.tables.files import respect_umask
 from clear_models.llm.tokenizer import load_tokenizer, special_ids
 from clear_models.train.checkpoint import model_hash
 
@@ -118,6 +119,8 @@ def save_model(model, tokenizer, directory: Path) -> Path:
     directory.mkdir(parents=True, exist_ok=True)
     model.save_pretrained(str(directory))
     tokenizer.save_pretrained(str(directory))
+    for path in directory.glob("*.safetensors"):  # safetensors creates files 0600: give them the umask's mode
+        respect_umask(path)
     return directory
 
 

@@ -21,6 +21,7 @@ import torch
 from safetensors.torch import load_file, load_model, save_file, save_model
 
 from clear_data.tables import write_json
+from clear_data.tables.files import respect_umask
 
 CHECKPOINT = "checkpoint"
 
@@ -70,6 +71,8 @@ def save_checkpoint(run_dir: Path, model: torch.nn.Module, optimizer: torch.opti
     if generator is not None:
         rng["task"] = generator.get_state()
     save_file(rng, str(tmp / "rng.safetensors"))
+    for name in ("model", "optimizer", "rng"):  # safetensors creates files 0600: give them the umask's mode
+        respect_umask(tmp / f"{name}.safetensors")
     write_json(tmp / "state.json", {"step": state.step, "epoch": state.epoch, "batches": state.batches,
                                     "task": state.task, "log": state.log, "optimizer": meta})
     if final.exists():
@@ -108,6 +111,7 @@ def export_model(run_dir: Path, model: torch.nn.Module, config: dict, name: str 
     run_dir.mkdir(parents=True, exist_ok=True)
     tmp = run_dir / f".{name}.safetensors.tmp"
     save_model(model, str(tmp))
+    respect_umask(tmp)  # safetensors creates files 0600
     tmp.rename(run_dir / f"{name}.safetensors")
     write_json(run_dir / f"{name}.json", config)
     return run_dir / f"{name}.safetensors"

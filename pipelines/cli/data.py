@@ -115,14 +115,25 @@ def _add_info(sub):
     p = parser(sub, "info", "tables, declared schemas, row counts and unfinished stages of a dataset")
     dataset_arg(p)
     p.add_argument("--brief", action="store_true", help="tables and row counts only, no column listing")
+    p.add_argument("--verify", action="store_true",
+                   help="also hash every committed file against the sha256 its marker recorded (reads every byte); "
+                        "exit code 1 when one differs")
     p.set_defaults(func=_info)
 
 
 def _info(args) -> int:
     from clear_data.tables.dataset import Dataset
-    from clear_data.tables.info import describe
+    from clear_data.tables.info import describe, verify_report
 
-    print(describe(Dataset(args.dataset), schemas=not args.brief))
+    dataset = Dataset(args.dataset)
+    if args.verify:
+        report, ok = verify_report(dataset)
+        if not ok:  # the description would refuse the changed shards: say what changed and stop
+            print(report)
+            return 1
+    print(describe(dataset, schemas=not args.brief))
+    if args.verify:
+        print(report)
     return 0
 
 
