@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 import pyarrow.parquet as pq
-from tests.conftest import assert_same_scores
 
 from pipelines.cli import main as cli
+from tests.conftest import assert_same_scores
 
 SUB_SCORES = ("nc", "dac", "ddc", "ep", "ttc", "comfort", "pdms")
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pyarrow.parquet as pq
 import pytest
-from tests.conftest import assert_same_scores
 
 from pipelines.cli import main as cli
+from tests.conftest import assert_same_scores
 
 SUB_SCORES = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc")
 

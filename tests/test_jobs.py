@@ -16,9 +16,8 @@ import sys
 import time
 from pathlib import Path
 
-import pyarrow.parquet as pq
-
 import psutil
+import pyarrow.parquet as pq
 import pytest
 
 from clear_data.tables import Dataset

@@ -8,7 +8,6 @@ import shutil
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from tests.conftest import assert_same_scores
 
 from clear_data.labels.progress import gen_gt_progress, normalised_progress
 from clear_data.labels.score import score_entries
@@ -18,6 +17,7 @@ from clear_data.pdm.scoring.aggregate import ep_v1, ep_v2
 from clear_data.pdm.scoring.evaluate import previous_frame
 from clear_data.pdm.versions import EPDMS, PDMS
 from clear_data.tables import Dataset
+from tests.conftest import assert_same_scores
 
 
 def caches_of(dataset: Dataset, version) -> dict:

@@ -21,9 +21,9 @@ from clear_data.pdm.closed.planner import pdm_closed_trajectory
 from clear_data.pdm.closed.route import bfs_roadblocks, correct_route, load_route
 from clear_data.pdm.config import NAVSIM_V1
 from clear_data.pdm.records import SceneInputs
-from clear_data.pdm.versions import EPDMS, PDMS
 from clear_data.pdm.spatial.drivable import build_drivable_map
 from clear_data.pdm.spatial.path import PDMPath
+from clear_data.pdm.versions import EPDMS, PDMS
 
 # ----------------------------------------------------------------------------- conformance
 
