@@ -170,3 +170,119 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+# -- helpers of the job tests (test_jobs.py, test_interrupts.py) ---------------------------------
+POOLS_GRID = "[grid]\nalphas = [0.0, 1.0]\nsizes = [4]\n"  # the pools of ``pipeline_dataset``
+
+
+def copy_dataset(dataset, parent: Path, name: str):
+    import shutil
+
+    from clear_data.tables import Dataset
+
+    shutil.copytree(dataset.root, parent / name)
+    return Dataset(parent / name)
+
+
+def table_files(dataset) -> set[str]:
+    """Every parquet file under the table folders of the dataset (all but ``_staging``, ``_markers``, ``models``)."""
+    return {str(p.relative_to(dataset.root)) for p in dataset.root.rglob("*.parquet")
+            if p.relative_to(dataset.root).parts[0] not in ("_staging", "_markers", "models")}
+
+
+def committed_files(dataset) -> set[str]:
+    return {str(p.relative_to(dataset.root)) for paths in dataset.committed().values() for p in paths}
+
+
+def stage_files(dataset, stage: str) -> dict[str, bytes]:
+    return {f.path: (dataset.root / f.path).read_bytes() for m in dataset.markers(stage) for f in m.files}
+
+
+# -- the pool job's datasets (test_pools.py, test_interrupts.py) --------------------------------
+POOLS_TABLES = ("candidates", "schemes", "labels")
+CACHED = {0: 3, 1: 2}  # log rank → scenes with a metric cache
+
+
+def small_grid():
+    from clear_data.pools import SchemeGrid
+
+    return SchemeGrid(alphas=(0.0, 0.5, 1.0), sizes=(4, 8))
+
+
+@pytest.fixture(scope="session")
+def pools_base(world_dataset, tmp_path_factory):
+    """(dataset, cached tokens, one uncached token of a cached log)."""
+    from clear_data.maps.api import load_map_api
+    from clear_data.navsim.stage import log_shards
+    from clear_data.pdm.cache.inputs import log_scene_inputs
+    from clear_data.pdm.cache.table import caches_to_table
+    from clear_data.pdm.versions import EPDMS, PDMS
+    from clear_data.trajectory.kinematic import sample_trajectories
+    from clear_data.trajectory.maneuvers import ManeuverConfig
+    from clear_data.trajectory.tables import VOCABULARY, vocabulary_table
+    from clear_data.trajectory.vocabulary import KMeansConfig, build_vocabulary
+    from pipelines import pca, positives
+    from pipelines.metric_cache import cache_inputs
+
+    dataset = copy_dataset(world_dataset, tmp_path_factory.mktemp("pools"), "ds")
+    shards = log_shards(dataset)
+    splits = {log: split for log, (split, _) in shards.items()}
+    logs = sorted(splits)
+    cached, spare = [], None
+    for rank, count in CACHED.items():
+        log = logs[rank]
+        tokens = sorted(r["scene_token"] for r in dataset.read_shard("scenes", log, {"split": splits[log]},
+                                                                      columns=["scene_token"]).to_pylist())
+        spare = spare or tokens[count]
+        scenes = log_scene_inputs(dataset, splits[log], log, set(tokens[:count]))
+        maps = {s.map_location: load_map_api(dataset, s.map_location) for s in scenes}
+        for version in (PDMS, EPDMS):  # a partial cache, committed as the metric-cache job commits its shards
+            caches = [version.build_cache(s, maps[s.map_location])[0] for s in scenes]
+            writer = dataset.begin(version.cache_table, log)
+            writer.write(version.cache_table, caches_to_table(caches, version.cache_table), {"split": splits[log]})
+            writer.commit(cache_inputs(dataset, version, log, shards[log][1]))
+        cached += tokens[:count]
+    pca.run(pca.PcaConfig(dataset.root, n_components=4))
+    sample = sample_trajectories(2000, seed=3)
+    vocab = build_vocabulary(sample.poses, KMeansConfig(size=64, seed=0, max_iter=10))
+    writer = dataset.begin(VOCABULARY.name, "k64")
+    writer.write("vocabulary", vocabulary_table(vocab, sample.speed0, ManeuverConfig())[0], {"size": "64"}, "vocabulary")
+    writer.commit({"config": "kinematic sample"}, {"size": 64})
+    positives.run(positives.PositivesConfig(dataset.root, max_positives=8, progress=False, logs=frozenset(logs[r] for r in CACHED)))
+    return dataset, tuple(sorted(cached)), spare
+
+
+def scenes_in(tokens) -> str:
+    return "scene_token IN (" + ", ".join(f"'{t}'" for t in tokens) + ")"
+
+
+def pools_config(root, tokens, **kw):
+    from pipelines.pools import PoolsConfig
+
+    kw.setdefault("grid", small_grid())
+    kw.setdefault("scenes_per_file", 2)
+    return PoolsConfig.from_toml(root, scenes=scenes_in(tokens), progress=False, **kw)
+
+
+def pools_files(dataset) -> dict[str, bytes]:
+    """Every committed pools output file (parquet) by relative path, as the markers list them."""
+    files = [dataset.root / f.path for m in dataset.markers("pools_drift-pca") for f in m.files]
+    return {str(p.relative_to(dataset.root)): p.read_bytes() for p in files}
+
+
+def pools_globbed(dataset) -> dict[str, bytes]:
+    """Every pools file a reader of the table folders finds (``pl.scan_parquet("DATASET/candidates/**")``, …)."""
+    folders = [dataset.root / t for t in POOLS_TABLES] + [dataset.root / "failures" / "stage=pools_drift-pca"]
+    return {str(p.relative_to(dataset.root)): p.read_bytes() for folder in folders for p in sorted(folder.rglob("*.parquet"))}
+
+
+@pytest.fixture(scope="session")
+def pools_small(pools_base, tmp_path_factory):
+    """A clean small-grid run over the cached scenes plus one uncached scene."""
+    from pipelines.pools import run
+
+    dataset, cached, spare = pools_base
+    dataset = copy_dataset(dataset, tmp_path_factory.mktemp("small"), "ds")
+    summary = run(pools_config(dataset.root, cached + (spare,)))
+    return dataset, cached, spare, summary

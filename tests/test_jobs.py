@@ -1,8 +1,6 @@
-"""Jobs a user can trust: real signals stop every stage (in process, on loky workers) and a rerun skips
-what was committed and finishes byte for byte; readers see complete shards only; a committed file
-changed on disk, even at its size, is found by hash; a changed input redoes exactly what depends on
-it, however deep; `--add` and new logs; files respect the umask; the manifest reads back; every table
-streams whole; every refused input is one line with exit code 2."""
+"""Jobs a user can trust: a changed input redoes exactly what depends on it, however deep; `--add` and
+new logs; files respect the umask; the manifest reads back; every table streams whole; every refused
+input is one line with exit code 2 (interrupts, kills and files changed on disk: ``test_interrupts.py``)."""
 
 from __future__ import annotations
 
@@ -10,237 +8,16 @@ import json
 import os
 import pickle
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-import psutil
 import pyarrow.parquet as pq
 import pytest
 
 from clear_data.tables import Dataset
 from pipelines.cli import main as cli
-
-GRID_TOML = 'scenes_per_file = 2\n[grid]\nalphas = [0.0, 0.5, 1.0]\nsizes = [16, 64]\n'
-
-
-def _copy(dataset: Dataset, parent: Path, name: str) -> Dataset:
-    shutil.copytree(dataset.root, parent / name)
-    return Dataset(parent / name)
-
-
-def _without_pools(dataset: Dataset, parent: Path, name: str) -> Dataset:
-    out = _copy(dataset, parent, name)
-    for m in out.markers("pools_drift-pca"):
-        out.retract("pools_drift-pca", m.shard)
-    return out
-
-
-def _pool_files(dataset: Dataset) -> dict[str, bytes]:
-    tables = ("candidates", "schemes", "labels")
-    return {str(p.relative_to(dataset.root)): p.read_bytes() for t in tables for p in dataset.files(t)}
-
-
-def _visible(dataset: Dataset) -> set[str]:
-    """Every parquet file a glob on the documented paths finds (what pl.scan_parquet would read)."""
-    return {str(p.relative_to(dataset.root)) for t in ("candidates", "schemes", "labels")
-            for p in (dataset.root / t).rglob("*.parquet")}
-
-
-def _every_visible(dataset: Dataset) -> set[str]:
-    """Every parquet file under the table folders of the dataset (all but ``_staging``, ``_markers``, ``models``)."""
-    return {str(p.relative_to(dataset.root)) for p in dataset.root.rglob("*.parquet")
-            if p.relative_to(dataset.root).parts[0] not in ("_staging", "_markers", "models")}
-
-
-def _committed(dataset: Dataset) -> set[str]:
-    return {str(p.relative_to(dataset.root)) for paths in dataset.committed().values() for p in paths}
-
-
-def _identity(dataset: Dataset, stage: str, shard: str) -> dict[str, tuple[int, int]]:
-    """(inode, mtime) of a shard's marker and files: unchanged when a rerun skips the shard."""
-    marker = dataset.marker(stage, shard)
-    paths = [dataset.root / "_markers" / stage / f"{shard}.json"] + [dataset.root / f.path for f in marker.files]
-    return {str(p): (p.stat().st_ino, p.stat().st_mtime_ns) for p in paths}
-
-
-def _stage_files(dataset: Dataset, stage: str) -> dict[str, bytes]:
-    return {f.path: (dataset.root / f.path).read_bytes() for m in dataset.markers(stage) for f in m.files}
-
-
-@pytest.fixture(scope="module")
-def reference(pipeline_dataset, tmp_path_factory):
-    """Pools of the pipeline dataset on the test grid, uninterrupted."""
-    parent = tmp_path_factory.mktemp("jobs")
-    (parent / "grid.toml").write_text(GRID_TOML)
-    dataset = _without_pools(pipeline_dataset, parent, "reference")
-    assert cli(["pools", "--dataset", str(dataset.root), "--config", str(parent / "grid.toml")]) == 0
-    return parent, _pool_files(dataset)
-
-
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_stops_a_parallel_job_and_a_rerun_completes_it(pipeline_dataset, reference, tmp_path, signum):
-    from pipelines.pools import PoolsConfig
-    from pipelines.pools import run as pools
-
-    parent, expected = reference
-    dataset = _without_pools(pipeline_dataset, tmp_path, "interrupted")
-    command = [sys.executable, "-m", "pipelines.cli", "pools", "--dataset", str(dataset.root), "--workers", "2",
-               "--config", str(parent / "grid.toml")]
-    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    staging = dataset.root / "_staging" / "pools_drift-pca"
-    deadline = time.monotonic() + 120
-    while not list(staging.rglob("*.parquet")) and time.monotonic() < deadline and proc.poll() is None:
-        time.sleep(0.02)
-    workers = psutil.Process(proc.pid).children(recursive=True)
-    assert proc.poll() is None and workers, "the job ended before it could be interrupted"
-    proc.send_signal(signum)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 128 + signum, err[-2000:]
-    assert f"interrupted by {signal.Signals(signum).name}" in err
-    gone, alive = psutil.wait_procs(workers, timeout=30)  # the resource trackers leave right after the parent
-    assert not [p.pid for p in alive]
-    # what a reader sees: complete shards only, and `info` names the unfinished stage
-    committed = {m.shard for m in dataset.markers("pools_drift-pca")}
-    assert _visible(dataset) == set(_pool_files(dataset))
-    assert all(Path(f).name.startswith(tuple(committed)) for f in _visible(dataset))
-    scenes = sum(m.extra["scenes"] for m in dataset.markers("pools_drift-pca"))
-    if committed:
-        assert cli(["sql", "--dataset", str(dataset.root), "--format", "csv", "SELECT count(*) FROM labels"]) == 0
-    assert "pools_drift-pca" in dataset.incomplete() and scenes < 81
-    staged = {p.name for p in staging.iterdir()}  # what the workers were writing: left for the next run, never read
-    assert staged and not staged & committed
-    kept = {shard: _identity(dataset, "pools_drift-pca", shard) for shard in committed}
-    # a rerun skips the committed shards, clears the staged ones and ends with the bytes of an uninterrupted run
-    summary = pools(PoolsConfig.from_toml(dataset.root, parent / "grid.toml", progress=False))
-    assert summary.exit_code == 0 and summary.jobs.count("skipped") == len(committed)
-    assert {shard: _identity(dataset, "pools_drift-pca", shard) for shard in committed} == kept
-    assert _pool_files(dataset) == expected and not dataset.incomplete() and not list(staging.iterdir())
-
-
-# -- an interrupt at a fixed point of every stage, in process ---------------------------------------
-def _signal_at_the_second_shard(monkeypatch, signum: int) -> dict:
-    """A real ``signum`` to this process right after the job stages the first file of its second shard
-    (its first one committed). Refused (not sent) when the job has not installed a handler for it."""
-    from clear_data.tables.dataset import ShardWriter
-
-    write, commit = ShardWriter.write, ShardWriter.commit
-    seen = {"committed": [], "staged": None}
-
-    def committing(self, *args, **kwargs):
-        marker = commit(self, *args, **kwargs)
-        seen["committed"].append(self.shard)
-        return marker
-
-    def writing(self, *args, **kwargs):
-        record = write(self, *args, **kwargs)
-        if seen["committed"] and seen["staged"] is None:
-            seen["staged"] = (self.stage, self.shard)
-            handler = signal.getsignal(signum)
-            assert handler not in (signal.SIG_DFL, signal.SIG_IGN, signal.default_int_handler), "no handler: would kill pytest"
-            signal.raise_signal(signum)
-        return record
-
-    monkeypatch.setattr(ShardWriter, "write", writing)
-    monkeypatch.setattr(ShardWriter, "commit", committing)
-    return seen
-
-
-POOLS_GRID = "[grid]\nalphas = [0.0, 1.0]\nsizes = [4]\n"  # the pipeline fixture's pools
-
-STAGES = {  # stage → (its command's arguments after --dataset, the stage whose shards are redone)
-    "metric-cache": (["metric-cache"], "metric_cache_v1", signal.SIGINT),
-    "positives": (["positives", "--max-positives", "4"], "positives", signal.SIGTERM),
-    "pools": (["pools", "--metric", "both"], "pools_drift-pca", signal.SIGINT),
-}
-
-
-@pytest.mark.parametrize("name", ["ingest", *STAGES])
-def test_every_stage_stops_on_a_signal_and_a_rerun_continues_where_it_stopped(name, world, world_dataset, pipeline_dataset,
-                                                                             tmp_path, monkeypatch, capsys):
-    """Ingest from nothing; each later stage with its first log kept and the other two to redo. The reference
-    bytes are the session fixtures' (the same stages, uninterrupted)."""
-    root = tmp_path / "ds"
-    if name == "ingest":
-        reference, stage, signum, kept = world_dataset, "ingest", signal.SIGTERM, 0
-        argv = ["ingest", "--navsim-logs", str(world / "navsim_logs"), "--maps-root", str(world / "maps"), "--out", str(root)]
-    else:
-        (args, stage, signum), reference, kept = STAGES[name], pipeline_dataset, 1
-        shutil.copytree(pipeline_dataset.root, root)
-        for m in Dataset(root).markers(stage)[kept:]:
-            Dataset(root).retract(stage, m.shard)
-        (tmp_path / "grid.toml").write_text(POOLS_GRID)
-        argv = [args[0], "--dataset", str(root), *args[1:]] + (["--config", str(tmp_path / "grid.toml")] if name == "pools" else [])
-    dataset, shards = Dataset(root), len(reference.markers(stage))
-    with monkeypatch.context() as patch:
-        seen = _signal_at_the_second_shard(patch, signum)
-        capsys.readouterr()
-        assert cli(argv) == 128 + signum
-    err = capsys.readouterr().err
-    assert f"interrupted by {signal.Signals(signum).name}" in err and f"1 written, {kept} already complete" in err, err
-    (committed,), (staged_stage, staged) = seen["committed"], seen["staged"]
-    assert staged_stage == stage and len(dataset.markers(stage)) == kept + 1 and dataset.marker(stage, committed)
-    # the shard it was writing stays in _staging (never read; `info` lists it); a reader sees committed files only
-    assert list((root / "_staging" / stage / staged).rglob("*.parquet")) and dataset.marker(stage, staged) is None
-    assert _every_visible(dataset) == _committed(dataset)
-    assert staged in dataset.incomplete()[stage]
-    before = _identity(dataset, stage, committed)
-    # the rerun skips what was committed, redoes the rest and clears _staging: the bytes of an uninterrupted run
-    assert cli(argv) == 0
-    assert f"{shards - kept - 1} written, {kept + 1} already complete" in capsys.readouterr().out
-    assert _identity(dataset, stage, committed) == before
-    assert _stage_files(dataset, stage) == _stage_files(reference, stage)
-    assert not list((root / "_staging").rglob("*.parquet")) and not dataset.incomplete()
-
-
-def test_the_metric_cache_is_rebuilt_byte_for_byte(pipeline_dataset, tmp_path):
-    from clear_data.navsim.stage import log_shards
-    from pipelines.metric_cache import MetricCacheConfig
-    from pipelines.metric_cache import run as metric_cache
-
-    dataset = _copy(pipeline_dataset, tmp_path, "cache")
-    log = sorted(log_shards(dataset))[1]
-    for version, stage in (("pdms", "metric_cache_v1"), ("epdms", "metric_cache_v2")):
-        dataset.retract(stage, log)
-        assert not [f for f in _stage_files(dataset, stage) if log in f]
-        summary = metric_cache(MetricCacheConfig(dataset.root, version, progress=False))
-        assert [r.shard for r in summary.done] == [log] and summary.count("skipped") == 2
-        assert _stage_files(dataset, stage) == _stage_files(pipeline_dataset, stage)
-
-
-# -- integrity: a committed file changed on disk ------------------------------------------------------
-def test_a_same_size_change_is_found_by_hash_where_the_bytes_matter(world, pipeline_dataset, tmp_path, capsys):
-    from clear_data.navsim.stage import log_shards
-    from pipelines.ingest import IngestConfig
-    from pipelines.ingest import run as ingest
-    from pipelines.metric_cache import MetricCacheConfig
-    from pipelines.metric_cache import run as metric_cache
-
-    dataset = _copy(pipeline_dataset, tmp_path, "flipped")
-    log = sorted(log_shards(dataset))[0]
-    agents = next(f for f in dataset.marker("ingest", log).files if f.table == "agents")
-    path = dataset.root / agents.path
-    original = path.read_bytes()
-    flipped = bytearray(original)
-    flipped[len(flipped) // 2] ^= 0xFF  # one byte, the size unchanged
-    path.write_bytes(bytes(flipped))
-    before = {m.key: m.digest for m in dataset.markers()}
-    # `info --verify` names the shard and the file, exit code 1; without --verify only sizes are checked
-    assert cli(["info", "--dataset", str(dataset.root), "--brief", "--verify"]) == 1
-    out = capsys.readouterr().out
-    assert f"ingest/{log}: {agents.path}: sha256 differs" in out and "1 of" in out
-    # the job that reads it refuses that log, naming the stage to rerun; the other logs are current
-    summary = metric_cache(MetricCacheConfig(dataset.root, progress=False))
-    assert [r.shard for r in summary.failed] == [log] and summary.count("skipped") == 2
-    assert "changed on disk" in summary.failed[0].error and "`clear-data ingest`" in summary.failed[0].error
-    # an ingest rerun redoes exactly that log; its bytes come back, so nothing built from it is retracted
-    summary = ingest(IngestConfig(world / "navsim_logs", world / "maps", dataset.root, progress=False))
-    assert [r.shard for r in summary.logs.done] == [log] and summary.logs.count("skipped") == 2
-    assert path.read_bytes() == original and {m.key: m.digest for m in dataset.markers()} == before
-    assert cli(["info", "--dataset", str(dataset.root), "--brief", "--verify"]) == 0
-    assert "verified: " in capsys.readouterr().out
+from tests.conftest import POOLS_GRID, committed_files, copy_dataset, stage_files, table_files
 
 
 def _frames(path: Path):
@@ -294,7 +71,7 @@ def test_a_changed_log_retracts_every_stage_built_from_it_however_deep(world, pi
     from pipelines.ingest import IngestConfig
     from pipelines.ingest import run as ingest
 
-    dataset = _copy(pipeline_dataset, tmp_path, "deep")
+    dataset = copy_dataset(pipeline_dataset, tmp_path, "deep")
     logs = sorted(log_shards(dataset))
     source = tmp_path / "logs" / "synthetic"
     shutil.copytree(world / "navsim_logs" / "synthetic", source)
@@ -311,7 +88,7 @@ def test_a_changed_log_retracts_every_stage_built_from_it_however_deep(world, pi
     expected = ({k for k in before if k.split("/")[0] in ("ingest", "ingest_maps")}
                 | {f"metric_cache_v{v}/{log}" for v in (1, 2) for log in logs if log != logs[1]})
     assert kept == expected, sorted(before - kept)
-    assert _every_visible(dataset) == _committed(dataset)  # no file of a retracted shard is left in the table folders
+    assert table_files(dataset) == committed_files(dataset)  # no file of a retracted shard is left in the table folders
     assert dataset.valid_markers() == dataset.markers()
 
 
@@ -337,7 +114,7 @@ def test_new_logs_are_added_and_add_extends_the_dataset_with_a_second_folder(wor
     assert summary.logs.count("skipped") == 2 and not summary.removed
     dataset = Dataset(out)
     assert sorted(set(dataset.read("scenes", columns=["log_name"]).column("log_name").to_pylist())) == [p.stem for p in logs]
-    assert _stage_files(dataset, "ingest") == _stage_files(world_dataset, "ingest")  # as one folder of all three
+    assert stage_files(dataset, "ingest") == stage_files(world_dataset, "ingest")  # as one folder of all three
 
 
 def test_a_new_world_in_the_same_folder_replaces_the_old_one(tmp_path):
@@ -367,7 +144,7 @@ def test_files_of_every_later_stage_respect_the_umask(pipeline_dataset, tmp_path
     create is 0640."""
     import pyarrow as pa
 
-    dataset = _copy(pipeline_dataset, tmp_path, "umask")
+    dataset = copy_dataset(pipeline_dataset, tmp_path, "umask")
     dataset.retract("pca", "basis")
     scenes = dataset.read("scenes", columns=["scene_token", "future_poses", "log_name"]).to_pylist()
     candidates = tmp_path / "candidates.parquet"
@@ -508,7 +285,7 @@ def test_refused_input_is_one_line_with_exit_code_2(pipeline_dataset, world, tmp
 def test_skipped_and_failed_stages_say_so(pipeline_dataset, tmp_path, capsys):
     from clear_data.navsim.stage import log_shards
 
-    dataset = _copy(pipeline_dataset, tmp_path, "again")
+    dataset = copy_dataset(pipeline_dataset, tmp_path, "again")
     assert cli(["positives", "--dataset", str(dataset.root), "--max-positives", "4"]) == 0
     out = capsys.readouterr().out
     assert "already complete" in out and "rows written" not in out and "nan" not in out

@@ -1,7 +1,7 @@
 """The pool job: 2,016 candidates over 18 schemes per scene, labels per scene, scores that match a
-direct rescoring, byte-identical reruns, kill-and-resume, the Ray backend, failing scenes that do
+direct rescoring, byte-identical reruns, loky workers, failing scenes that do
 not stop the job, schema validation, SQL and pictures (the pure rules: ``test_pool_rules.py``;
-interrupts and changed inputs: ``test_jobs.py``).
+kills, interrupts and the Ray backend: ``test_interrupts.py``; changed inputs: ``test_jobs.py``).
 
 The fixture gives a copy of the synthetic world a metric cache (v1 and v2) for a few scenes of two
 logs, a PCA basis, a 64-entry vocabulary and positive sets; most runs use a small grid.
@@ -9,108 +9,30 @@ logs, a PCA basis, a 64-entry vocabulary and positive sets; most runs use a smal
 
 from __future__ import annotations
 
-import json
-import shutil
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
-import ray
 
 from clear_data.errors import ConfigError, SceneError, SchemaError, ShapeError
 from clear_data.pools import SchemeGrid, k_opt
 from clear_data.pools.generator import GeneratorSpec
-from clear_data.tables import Dataset
+from tests.conftest import copy_dataset as _copy
+from tests.conftest import pools_config as _config
+from tests.conftest import pools_files as _files
+from tests.conftest import small_grid
 
-SMALL = SchemeGrid(alphas=(0.0, 0.5, 1.0), sizes=(4, 8))
-CACHED = {0: 3, 1: 2}  # log rank → scenes with a metric cache
-TABLES = ("candidates", "schemes", "labels")
-
-
-def _copy(dataset: Dataset, parent: Path, name: str) -> Dataset:
-    shutil.copytree(dataset.root, parent / name)
-    return Dataset(parent / name)
+SMALL = small_grid()
 
 
 @pytest.fixture(scope="module")
-def base(world_dataset, tmp_path_factory):
-    """(dataset, cached tokens, one uncached token of a cached log)."""
-    from clear_data.maps.api import load_map_api
-    from clear_data.navsim.stage import log_shards
-    from clear_data.pdm.cache.inputs import log_scene_inputs
-    from clear_data.pdm.cache.table import caches_to_table
-    from clear_data.pdm.versions import EPDMS, PDMS
-    from clear_data.trajectory.kinematic import sample_trajectories
-    from clear_data.trajectory.maneuvers import ManeuverConfig
-    from clear_data.trajectory.tables import VOCABULARY, vocabulary_table
-    from clear_data.trajectory.vocabulary import KMeansConfig, build_vocabulary
-    from pipelines import pca, positives
-    from pipelines.metric_cache import cache_inputs
-
-    dataset = _copy(world_dataset, tmp_path_factory.mktemp("pools"), "ds")
-    shards = log_shards(dataset)
-    splits = {log: split for log, (split, _) in shards.items()}
-    logs = sorted(splits)
-    cached, spare = [], None
-    for rank, count in CACHED.items():
-        log = logs[rank]
-        tokens = sorted(r["scene_token"] for r in dataset.read_shard("scenes", log, {"split": splits[log]},
-                                                                      columns=["scene_token"]).to_pylist())
-        spare = spare or tokens[count]
-        scenes = log_scene_inputs(dataset, splits[log], log, set(tokens[:count]))
-        maps = {s.map_location: load_map_api(dataset, s.map_location) for s in scenes}
-        for version in (PDMS, EPDMS):  # a partial cache, committed as the metric-cache job commits its shards
-            caches = [version.build_cache(s, maps[s.map_location])[0] for s in scenes]
-            writer = dataset.begin(version.cache_table, log)
-            writer.write(version.cache_table, caches_to_table(caches, version.cache_table), {"split": splits[log]})
-            writer.commit(cache_inputs(dataset, version, log, shards[log][1]))
-        cached += tokens[:count]
-    pca.run(pca.PcaConfig(dataset.root, n_components=4))
-    sample = sample_trajectories(2000, seed=3)
-    vocab = build_vocabulary(sample.poses, KMeansConfig(size=64, seed=0, max_iter=10))
-    writer = dataset.begin(VOCABULARY.name, "k64")
-    writer.write("vocabulary", vocabulary_table(vocab, sample.speed0, ManeuverConfig())[0], {"size": "64"}, "vocabulary")
-    writer.commit({"config": "kinematic sample"}, {"size": 64})
-    positives.run(positives.PositivesConfig(dataset.root, max_positives=8, progress=False, logs=frozenset(logs[r] for r in CACHED)))
-    return dataset, tuple(sorted(cached)), spare
-
-
-def _in(tokens) -> str:
-    return "scene_token IN (" + ", ".join(f"'{t}'" for t in tokens) + ")"
-
-
-def _config(root, tokens, **kw):
-    from pipelines.pools import PoolsConfig
-
-    kw.setdefault("grid", SMALL)
-    kw.setdefault("scenes_per_file", 2)
-    return PoolsConfig.from_toml(root, scenes=_in(tokens), progress=False, **kw)
-
-
-def _files(dataset: Dataset) -> dict[str, bytes]:
-    """Every committed pools output file (parquet) by relative path, as the markers list them."""
-    files = [dataset.root / f.path for m in dataset.markers("pools_drift-pca") for f in m.files]
-    return {str(p.relative_to(dataset.root)): p.read_bytes() for p in files}
-
-
-def _globbed(dataset: Dataset) -> dict[str, bytes]:
-    """Every pools file a reader of the table folders finds (``pl.scan_parquet("DATASET/candidates/**")``, …)."""
-    folders = [dataset.root / t for t in TABLES] + [dataset.root / "failures" / "stage=pools_drift-pca"]
-    return {str(p.relative_to(dataset.root)): p.read_bytes() for folder in folders for p in sorted(folder.rglob("*.parquet"))}
+def base(pools_base):
+    """(dataset, cached tokens, one uncached token of a cached log): ``pools_base`` of conftest."""
+    return pools_base
 
 
 @pytest.fixture(scope="module")
-def small(base, tmp_path_factory):
-    """A clean small-grid run over the cached scenes plus one uncached scene."""
-    from pipelines.pools import run
-
-    dataset, cached, spare = base
-    dataset = _copy(dataset, tmp_path_factory.mktemp("small"), "ds")
-    summary = run(_config(dataset.root, cached + (spare,)))
-    return dataset, cached, spare, summary
-
+def small(pools_small):
+    """A clean small-grid run over the cached scenes plus one uncached scene: ``pools_small`` of conftest."""
+    return pools_small
 
 def test_small_run_tables_counts_and_failures(small):
     dataset, cached, spare, summary = small
@@ -171,112 +93,6 @@ def test_rerun_skips_and_second_run_gives_identical_bytes(small, base, tmp_path)
     assert _files(fresh) == _files(dataset)
     changed = run(_config(fresh.root, cached + (spare,), seed=1))  # another configuration redoes every log
     assert changed.jobs.count("done") == 2 and _files(fresh) != _files(dataset)
-
-
-_CHILD = """
-import json, os, signal, sys
-from clear_data.pools.schemes import SchemeGrid
-from clear_data.tables import dataset as tables
-from pipelines.pools import PoolsConfig, run
-a = json.loads(sys.argv[1])
-write, write_json = tables.ShardWriter.write, tables.write_json
-
-def staged(self, table, data, partition=None, name=None):  # SIGKILL once the first part file is staged
-    record = write(self, table, data, partition, name)
-    if a["at"] == "staged" and table == "labels":
-        os.kill(os.getpid(), signal.SIGKILL)
-    return record
-
-def marker(path, value):  # SIGKILL after the second log's files are moved into place, before its marker
-    if a["at"] == "moved" and "_markers" in str(path) and value["shard"] == a["second"]:
-        os.kill(os.getpid(), signal.SIGKILL)
-    write_json(path, value)
-
-tables.ShardWriter.write, tables.write_json = staged, marker
-run(PoolsConfig.from_toml(a["root"], scenes=a["scenes"], progress=False, scenes_per_file=2,
-                          grid=SchemeGrid(tuple(a["alphas"]), tuple(a["sizes"]))))
-"""
-
-
-@pytest.mark.parametrize("at", ["staged", "moved"])
-def test_killed_job_shows_nothing_partial_and_resumes_to_identical_bytes(small, base, tmp_path, at):
-    """SIGKILL (no cleanup at all) at a fixed point: once the first part file is staged, or between moving the
-    second log's files into place and writing its marker. A glob of the table folders sees no partial shard (only a
-    complete, unmarked one in the second case, which the dataset's readers ignore); a rerun completes the job."""
-    import signal
-
-    from clear_data.pools import pools_stage
-    from pipelines.pools import run
-
-    POOLS = pools_stage("drift-pca")
-
-    dataset, cached, spare, _ = small
-    first, second = sorted(m.shard for m in dataset.markers(POOLS.name))
-    killed = _copy(base[0], tmp_path, "killed")
-    args = json.dumps({"root": str(killed.root), "scenes": _in(cached + (spare,)), "alphas": SMALL.alphas, "sizes": SMALL.sizes,
-                       "at": at, "second": second})
-    proc = subprocess.run([sys.executable, "-c", _CHILD, args], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
-    staging = killed.root / "_staging" / POOLS.name
-    if at == "staged":
-        assert not killed.markers(POOLS.name) and not _globbed(killed) and not killed.has_table("labels")
-        assert [p.name for p in staging.iterdir()] == [first]
-    else:
-        assert [m.shard for m in killed.markers(POOLS.name)] == [first]
-        assert set(_globbed(killed)) - set(_files(killed)) == {p for p in _files(dataset) if second in p}  # whole
-        assert {str(p.relative_to(killed.root)) for t in TABLES for p in killed.files(t)} == {
-            p for p in _files(killed) if "failures" not in p}
-    assert killed.incomplete().get(POOLS.name) == [first if at == "staged" else second]  # `info` lists the shard
-    summary = run(_config(killed.root, cached + (spare,)))
-    assert summary.jobs.count("done") == (2 if at == "staged" else 1) and not list(staging.rglob("*.parquet"))
-    assert _globbed(killed) == _files(killed) == _files(dataset)
-
-
-@pytest.fixture(scope="module")
-def ray_session():
-    ray.init(num_cpus=2, include_dashboard=False)
-    yield ray
-    ray.shutdown()
-
-
-def test_ray_backend_gives_identical_bytes(small, base, tmp_path, ray_session):
-    from pipelines.pools import run
-
-    dataset, cached, spare, _ = small
-    other = _copy(base[0], tmp_path, "ray")
-    summary = run(_config(other.root, cached + (spare,), backend="ray", workers=2))
-    assert summary.jobs.count("done") == 2
-    assert _files(other) == _files(dataset) == _globbed(other)
-
-
-def test_a_signal_stops_the_ray_backend_and_a_rerun_continues(small, base, tmp_path, ray_session, monkeypatch):
-    """SIGINT to the driver as Ray reports the first finished log: the rest is cancelled, the finished log kept
-    and skipped by the rerun."""
-    import signal
-
-    from clear_data.errors import JobInterrupted
-    from pipelines.pools import run
-
-    dataset, cached, spare, _ = small
-    other = _copy(base[0], tmp_path, "ray_stopped")
-    wait = ray.wait
-
-    def reported(refs, **kwargs):
-        done, rest = wait(refs, **kwargs)
-        if done:
-            signal.raise_signal(signal.SIGINT)
-        return done, rest
-
-    monkeypatch.setattr(ray, "wait", reported)
-    with pytest.raises(JobInterrupted) as stopped:
-        run(_config(other.root, cached + (spare,), backend="ray", workers=2))
-    monkeypatch.undo()
-    assert stopped.value.exit_code == 130 and stopped.value.summary.pending
-    committed = [m.shard for m in other.markers("pools_drift-pca")]
-    assert 1 <= len(committed) < 2 and set(_globbed(other)) == set(_files(other))
-    summary = run(_config(other.root, cached + (spare,)))
-    assert summary.jobs.count("skipped") == len(committed) and summary.jobs.count("done") == 2 - len(committed)
-    assert _files(other) == _files(dataset) == _globbed(other)
 
 
 def test_loky_workers_give_identical_bytes(small, base, tmp_path):
