@@ -1,91 +1,23 @@
-"""Jobs a user can trust: real signals stop a parallel job at once and a rerun finishes it byte for
-byte; readers see complete shards only; a changed input redoes exactly what depends on it; files
-respect the umask; every table streams whole; every refused input is one line with exit code 2."""
+"""Jobs a user can trust: a changed input redoes exactly what depends on it, however deep; `--add` and
+new logs; files respect the umask; the manifest reads back; every table streams whole; every refused
+input is one line with exit code 2 (interrupts, kills and files changed on disk: ``test_interrupts.py``)."""
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-import psutil
+import pyarrow.parquet as pq
 import pytest
 
 from clear_data.tables import Dataset
 from pipelines.cli import main as cli
-
-GRID_TOML = 'scenes_per_file = 2\n[grid]\nalphas = [0.0, 0.5, 1.0]\nsizes = [16, 64]\n'
-
-
-def _copy(dataset: Dataset, parent: Path, name: str) -> Dataset:
-    shutil.copytree(dataset.root, parent / name)
-    return Dataset(parent / name)
-
-
-def _without_pools(dataset: Dataset, parent: Path, name: str) -> Dataset:
-    out = _copy(dataset, parent, name)
-    for m in out.markers("pools_drift-pca"):
-        out.retract("pools_drift-pca", m.shard)
-    return out
-
-
-def _pool_files(dataset: Dataset) -> dict[str, bytes]:
-    tables = ("candidates", "schemes", "labels")
-    return {str(p.relative_to(dataset.root)): p.read_bytes() for t in tables for p in dataset.files(t)}
-
-
-def _visible(dataset: Dataset) -> set[str]:
-    """Every parquet file a glob on the documented paths finds (what pl.scan_parquet would read)."""
-    return {str(p.relative_to(dataset.root)) for t in ("candidates", "schemes", "labels")
-            for p in (dataset.root / t).rglob("*.parquet")}
-
-
-@pytest.fixture(scope="module")
-def reference(pipeline_dataset, tmp_path_factory):
-    """Pools of the pipeline dataset on the test grid, uninterrupted."""
-    parent = tmp_path_factory.mktemp("jobs")
-    (parent / "grid.toml").write_text(GRID_TOML)
-    dataset = _without_pools(pipeline_dataset, parent, "reference")
-    assert cli(["pools", "--dataset", str(dataset.root), "--config", str(parent / "grid.toml")]) == 0
-    return parent, _pool_files(dataset)
-
-
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_stops_a_parallel_job_and_a_rerun_completes_it(pipeline_dataset, reference, tmp_path, signum):
-    parent, expected = reference
-    dataset = _without_pools(pipeline_dataset, tmp_path, "interrupted")
-    command = [sys.executable, "-m", "pipelines.cli", "pools", "--dataset", str(dataset.root), "--workers", "2",
-               "--config", str(parent / "grid.toml")]
-    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    staging = dataset.root / "_staging" / "pools_drift-pca"
-    deadline = time.monotonic() + 120
-    while not list(staging.rglob("*.parquet")) and time.monotonic() < deadline and proc.poll() is None:
-        time.sleep(0.02)
-    workers = psutil.Process(proc.pid).children(recursive=True)
-    assert proc.poll() is None and workers, "the job ended before it could be interrupted"
-    sent = time.monotonic()
-    proc.send_signal(signum)
-    _, err = proc.communicate(timeout=30)
-    assert time.monotonic() - sent < 10 and proc.returncode == 128 + signum, err[-2000:]
-    assert f"interrupted by {signal.Signals(signum).name}" in err
-    time.sleep(1.0)  # the resource trackers leave right after the parent
-    assert not [p.pid for p in workers if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
-    # what a reader sees: complete shards only, and `info` names the unfinished stage
-    committed = {m.shard for m in dataset.markers("pools_drift-pca")}
-    assert _visible(dataset) == set(_pool_files(dataset))
-    assert all(Path(f).name.startswith(tuple(committed)) for f in _visible(dataset))
-    scenes = sum(m.extra["scenes"] for m in dataset.markers("pools_drift-pca"))
-    if committed:
-        assert cli(["sql", "--dataset", str(dataset.root), "--format", "csv", "SELECT count(*) FROM labels"]) == 0
-    assert "pools_drift-pca" in dataset.incomplete() and scenes < 81
-    # a rerun finishes the job with the bytes of an uninterrupted run
-    assert cli(["pools", "--dataset", str(dataset.root), "--config", str(parent / "grid.toml")]) == 0
-    assert _pool_files(dataset) == expected and not dataset.incomplete()
+from tests.conftest import POOLS_GRID, committed_files, copy_dataset, stage_files, table_files
 
 
 def _frames(path: Path):
@@ -132,6 +64,59 @@ def test_a_changed_log_redoes_exactly_what_depends_on_it(world, tmp_path, capsys
     assert "would mix two sources" in err and "--add" in err and len(err.strip().splitlines()) == 1
 
 
+def test_a_changed_log_retracts_every_stage_built_from_it_however_deep(world, pipeline_dataset, tmp_path):
+    """ingest → metric caches → positives → pools of that log, and the dataset-wide vocabulary and PCA with
+    every log's positives and pools built from them; the other logs' metric caches stay."""
+    from clear_data.navsim.stage import log_shards
+    from pipelines.ingest import IngestConfig
+    from pipelines.ingest import run as ingest
+
+    dataset = copy_dataset(pipeline_dataset, tmp_path, "deep")
+    logs = sorted(log_shards(dataset))
+    source = tmp_path / "logs" / "synthetic"
+    shutil.copytree(world / "navsim_logs" / "synthetic", source)
+    victim = source / f"{logs[1]}.pkl"
+    frames = _frames(victim)
+    frames[-1]["anns"]["gt_boxes"][:, 0] += 0.25
+    victim.write_bytes(pickle.dumps(frames))
+    before = {m.key for m in dataset.markers()}
+    stages = {k.split("/")[0] for k in before}
+    assert {"vocabulary", "pca", "positives", "pools_drift-pca", "metric_cache_v1", "metric_cache_v2"} <= stages
+    summary = ingest(IngestConfig(source.parent, world / "maps", dataset.root, add=True, progress=False))
+    assert [r.shard for r in summary.logs.done] == [logs[1]] and summary.logs.count("skipped") == 2
+    kept = {m.key for m in dataset.markers()}
+    expected = ({k for k in before if k.split("/")[0] in ("ingest", "ingest_maps")}
+                | {f"metric_cache_v{v}/{log}" for v in (1, 2) for log in logs if log != logs[1]})
+    assert kept == expected, sorted(before - kept)
+    assert table_files(dataset) == committed_files(dataset)  # no file of a retracted shard is left in the table folders
+    assert dataset.valid_markers() == dataset.markers()
+
+
+def test_new_logs_are_added_and_add_extends_the_dataset_with_a_second_folder(world, world_dataset, tmp_path, capsys):
+    from pipelines.ingest import IngestConfig
+    from pipelines.ingest import run as ingest
+
+    logs = sorted((world / "navsim_logs" / "synthetic").glob("*.pkl"))
+    first, second, out = tmp_path / "a" / "synthetic", tmp_path / "b" / "synthetic", tmp_path / "ds"
+    first.mkdir(parents=True)
+    second.mkdir(parents=True)
+    shutil.copy(logs[0], first)
+    assert ingest(IngestConfig(first.parent, world / "maps", out, progress=False)).logs.count("done") == 1
+    shutil.copy(logs[1], first)  # a new log in the source folder: added, the first one skipped
+    summary = ingest(IngestConfig(first.parent, world / "maps", out, progress=False))
+    assert [r.shard for r in summary.logs.done] == [logs[1].stem] and summary.logs.count("skipped") == 1
+    shutil.copy(logs[2], second)
+    assert cli(["ingest", "--navsim-logs", str(second.parent), "--maps-root", str(world / "maps"), "--out", str(out)]) == 2
+    assert cli(["ingest", "--navsim-logs", str(second.parent), "--maps-root", str(world / "maps"), "--out", str(out),
+                "--add"]) == 0
+    # rerunning the first folder (with --add) keeps the second folder's log: only logs gone from *their* source leave
+    summary = ingest(IngestConfig(first.parent, world / "maps", out, add=True, progress=False))
+    assert summary.logs.count("skipped") == 2 and not summary.removed
+    dataset = Dataset(out)
+    assert sorted(set(dataset.read("scenes", columns=["log_name"]).column("log_name").to_pylist())) == [p.stem for p in logs]
+    assert stage_files(dataset, "ingest") == stage_files(world_dataset, "ingest")  # as one folder of all three
+
+
 def test_a_new_world_in_the_same_folder_replaces_the_old_one(tmp_path):
     from pipelines.ingest import IngestConfig
     from pipelines.ingest import run as ingest
@@ -152,6 +137,52 @@ def test_a_new_world_in_the_same_folder_replaces_the_old_one(tmp_path):
     assert second and not first & second  # one world, never a mix
     assert not Dataset(out).markers("metric_cache_v1")  # built from the old world: retracted
     assert metric_cache(MetricCacheConfig(out, progress=False)).count("done") == 1
+
+
+def test_files_of_every_later_stage_respect_the_umask(pipeline_dataset, tmp_path):
+    """pca, pools, score and a trained network (checkpoint, export, log, PNGs) under umask 027: every file they
+    create is 0640."""
+    import pyarrow as pa
+
+    dataset = copy_dataset(pipeline_dataset, tmp_path, "umask")
+    dataset.retract("pca", "basis")
+    scenes = dataset.read("scenes", columns=["scene_token", "future_poses", "log_name"]).to_pylist()
+    candidates = tmp_path / "candidates.parquet"
+    pq.write_table(pa.table({"scene_token": [scenes[0]["scene_token"]], "candidate_id": [0],
+                             "poses": [scenes[0]["future_poses"]]}), candidates)
+    (tmp_path / "grid.toml").write_text(POOLS_GRID)
+    old_files = {p: (p.stat().st_ino, p.stat().st_mtime_ns) for p in tmp_path.rglob("*") if p.is_file()}
+    d = str(dataset.root)
+    old = os.umask(0o027)
+    try:
+        assert cli(["pca", "--dataset", d, "--components", "4"]) == 0
+        assert cli(["pools", "--dataset", d, "--config", str(tmp_path / "grid.toml"), "--scenes",
+                    f"log_name = '{scenes[0]['log_name']}'"]) == 0
+        assert cli(["score", "--dataset", d, "--candidates", str(candidates), "--out", str(tmp_path / "scores.parquet")]) == 0
+        assert cli(["train", "vae", "--dataset", d, "--preset", "tiny", "--epochs", "1", "--batch-size", "16"]) == 0
+    finally:
+        os.umask(old)
+    new = [p for p in tmp_path.rglob("*") if p.is_file() and old_files.get(p) != (p.stat().st_ino, p.stat().st_mtime_ns)]
+    kinds = {p.suffix for p in new}
+    assert {".parquet", ".json", ".safetensors", ".png"} <= kinds and any("_markers" in p.parts for p in new)
+    assert {str(p.relative_to(tmp_path)): oct(p.stat().st_mode & 0o777) for p in new if p.stat().st_mode & 0o777 != 0o640} == {}
+
+
+def test_the_manifest_reads_back_rows_and_hashes_of_every_committed_file(pipeline_dataset):
+    from clear_data import __version__
+    from clear_data.tables import load_schema, sha256_file
+
+    manifest = json.loads((pipeline_dataset.root / "manifest.json").read_text())
+    assert manifest["code_version"] == __version__
+    assert {"ingest", "metric_cache_v1", "metric_cache_v2", "vocabulary_k16", "positives", "pca", "pools_drift-pca"} <= set(manifest["stages"])
+    committed = pipeline_dataset.committed()
+    assert sorted(manifest["tables"]) == sorted(committed)
+    for table, entry in manifest["tables"].items():
+        files = {str(p.relative_to(pipeline_dataset.root)): p for p in committed[table]}
+        assert sorted(entry["files"]) == sorted(files) and entry["schema_version"] == load_schema(table).version
+        for name, record in entry["files"].items():
+            assert record == {"rows": pq.read_metadata(files[name]).num_rows, "sha256": sha256_file(files[name])}, name
+        assert entry["rows"] == pipeline_dataset.read(table).num_rows, table
 
 
 @pytest.mark.parametrize("umask,mode", [(0o022, 0o644), (0o002, 0o664)])
@@ -233,6 +264,12 @@ def test_refused_input_is_one_line_with_exit_code_2(pipeline_dataset, world, tmp
         "pools scenes": ["pools", "--dataset", d, "--scenes", "no_such_column = 1"],
         "pools config": ["pools", "--dataset", d, "--config", str(tmp_path / "none.toml")],
         "pools generator": ["pools", "--dataset", d, "--generator", "nope"],
+        "features frames": ["features", "--dataset", d, "--frames", "0"],
+        "features checkpoint": ["features", "--dataset", d, "--encoder", "vjepa2", "--checkpoint", str(tmp_path / "none")],
+        "train epochs": ["train", "vae", "--dataset", d, "--epochs", "0"],
+        "train preset": ["train", "decoder", "--dataset", d, "--preset", "enormous"],
+        "train config": ["train", "scorer", "--dataset", d, "--config", str(tmp_path / "none.toml")],
+        "train batch": ["train", "vae", "--dataset", d, "--preset", "tiny", "--batch-size", "100000", "--name", "refused"],
     }
     for name, argv in cases.items():
         _one_line(capsys, argv)
@@ -240,28 +277,43 @@ def test_refused_input_is_one_line_with_exit_code_2(pipeline_dataset, world, tmp
     (missing.root).mkdir()
     for argv in (["metric-cache", "--dataset", str(missing.root)], ["vocabulary", "--dataset", str(missing.root)],
                  ["pca", "--dataset", str(missing.root)], ["positives", "--dataset", str(missing.root)],
-                 ["pools", "--dataset", str(missing.root)]):
+                 ["pools", "--dataset", str(missing.root)], ["features", "--dataset", str(missing.root)],
+                 ["train", "vae", "--dataset", str(missing.root), "--preset", "tiny"]):
         assert "run `clear-data" in _one_line(capsys, argv), argv  # names the stage to run first
 
 
 def test_skipped_and_failed_stages_say_so(pipeline_dataset, tmp_path, capsys):
-    dataset = _copy(pipeline_dataset, tmp_path, "again")
+    from clear_data.navsim.stage import log_shards
+
+    dataset = copy_dataset(pipeline_dataset, tmp_path, "again")
     assert cli(["positives", "--dataset", str(dataset.root), "--max-positives", "4"]) == 0
     out = capsys.readouterr().out
     assert "already complete" in out and "rows written" not in out and "nan" not in out
-    (tmp_path / "grid.toml").write_text("[grid]\nalphas = [0.0, 1.0]\nsizes = [4]\n")  # the fixture's pools
-    assert cli(["pools", "--dataset", str(dataset.root), "--metric", "both", "--config", str(tmp_path / "grid.toml")]) == 0
+    (tmp_path / "grid.toml").write_text(POOLS_GRID)
+    pools = ["pools", "--dataset", str(dataset.root), "--metric", "both", "--config", str(tmp_path / "grid.toml")]
+    assert cli(pools) == 0
     out = capsys.readouterr().out
     assert "3 already complete" in out and "rows written" not in out and "nan" not in out and "k_opt over 81 scenes" in out
+    # a log whose metric cache is gone: its pools (retracted with it) cannot be rebuilt; the job says which and why
+    log = sorted(log_shards(dataset))[2]
+    dataset.retract("metric_cache_v2", log)
+    assert cli(pools) == 1
+    out = capsys.readouterr().out
+    assert "2 already complete, 1 failed" in out and f"FAILED {log}: " in out
+    assert "metric_cache_v2 shard" in out and "run `clear-data metric-cache --version epdms` first" in out
 
 
-def test_sql_answers_well_under_a_second_of_overhead(pipeline_dataset):
-    start = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "sql", "--dataset", str(pipeline_dataset.root),
-                           "--format", "csv", "SELECT count(*) AS n FROM labels"], capture_output=True, text=True)
-    seconds = time.perf_counter() - start
-    assert proc.returncode == 0 and proc.stdout.strip().splitlines()[-1] == str(pipeline_dataset.read("labels").num_rows)
-    assert seconds < 2.5, seconds  # ~0.8 s on an idle 2-core machine; generous for a loaded CI box
+def test_sql_runs_without_loading_the_heavy_libraries(pipeline_dataset):
+    """`clear-data sql` is an interactive tool: it must not import torch, transformers or the synthetic world
+    (its time is measured by pipelines/benchmarks, not here)."""
+    probe = ("import sys; from pipelines.cli import main; code = main(sys.argv[1:]); "
+             "heavy = sorted(m for m in ('torch', 'transformers', 'matplotlib', 'shapely', 'clear_models') if m in sys.modules); "
+             "print('heavy:', heavy); sys.exit(code)")
+    proc = subprocess.run([sys.executable, "-c", probe, "sql", "--dataset", str(pipeline_dataset.root), "--format", "csv",
+                           "SELECT count(*) AS n FROM labels"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.strip().splitlines()
+    assert lines[-2] == str(pipeline_dataset.read("labels").num_rows) and lines[-1] == "heavy: []"
 
 
 def test_help_shows_defaults_and_the_version(capsys):

@@ -141,6 +141,12 @@ def test_stage_fits_on_generative_logs_and_measures_on_validation_logs(set_a_dat
     refit = fit_pca(generative.poses, variance_target=0.995)
     basis = load_basis(dataset)
     assert basis.components.tobytes() == refit.components.tobytes() and basis.mean.tobytes() == refit.mean.tobytes()
+    path = dataset.files("pca_basis")[0]
+    first = path.read_bytes()
+    assert run(PcaConfig(root)).train is None and path.read_bytes() == first  # current: not redone
+    dataset.retract("pca", "basis")
+    assert not path.exists() and run(PcaConfig(root)).train is not None
+    assert path.read_bytes() == first  # fitted again from the same inputs: the same bytes
     fixed = run(PcaConfig(root, n_components=2))
     assert fixed.n_components == 2 and dataset.read("pca_basis").column("variance_target").null_count == 1
 
