@@ -1,5 +1,5 @@
 """What the scheduler and the scorer train on: the decoder-made pools of the contrastive logs (validation logs for
-their figures) and a memory — H_LLM of a named LLM run, or the visual features.
+their figures) and a memory — H_LLM of a named LLM run, the visual features, or both.
 
 Both networks learn from pools the decoder made on logs it never trained on, so the decoder must have
 been trained under the same ``splits`` table; their ``run.json`` records the sha256 of the decoder's
@@ -17,7 +17,7 @@ import pyarrow.dataset as ds
 from clear_data.errors import ConfigError, NoDataError
 from clear_data.splits import read_splits, scene_logs
 from clear_data.tables import Dataset
-from clear_models.data.memory import SceneMemory, scene_memory
+from clear_models.data.memory import SceneMemory, scene_memory, source_parts
 from clear_models.train.checkpoint import run_directory, weights_sha256
 from clear_models.train.provenance import check_split
 
@@ -39,7 +39,7 @@ def run_inputs(job, dataset: Dataset) -> dict:
     decoder = decoder_dir(job, dataset)
     check_split(decoder, roles)
     upstream = {"decoder": weights_sha256(decoder)}
-    if job.settings.get("data", {}).get("memory", "llm") == "llm":
+    if job.settings.get("data", {}).get("memory", "llm") in ("llm", "both"):
         llm = llm_dir(job, dataset)
         check_split(llm, roles)
         upstream["llm"] = weights_sha256(llm)
@@ -71,10 +71,11 @@ def memory_of(job, dataset: Dataset, tokens: list[str]) -> SceneMemory:
     """The job's memory over ``tokens``; for H_LLM, refused unless the table holds the named LLM run's states."""
     data = job.settings.get("data", {})
     memory = scene_memory(dataset, data.get("memory", "llm"), tokens, data.get("encoder", "bev"))
-    if memory.source.startswith("llm:"):
+    _, _, llm = source_parts(memory.source)
+    if llm is not None:
         path = llm_dir(job, dataset) / LLM_FILE
         expected = json.loads(path.read_text())["hash"] if path.is_file() else None
-        if memory.source != f"llm:{expected}":
-            raise ConfigError(f"{dataset.root}: llm_features hold {memory.source}, not the LLM of {path.parent} "
+        if llm != f"llm:{expected}":
+            raise ConfigError(f"{dataset.root}: llm_features hold {llm}, not the LLM of {path.parent} "
                               f"({expected}); rerun `clear-data llm-features --checkpoint {path.parent}`")
     return memory

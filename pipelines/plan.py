@@ -37,7 +37,7 @@ from clear_data.pools.inputs import read_planner_scenes
 from clear_data.splits import Splits, read_splits
 from clear_data.tables import Dataset, load_schema, write_json, write_parquet
 from clear_data.tables.codecs import nested
-from clear_models.data.memory import SceneMemory, scene_memory
+from clear_models.data.memory import SceneMemory, scene_memory, source_parts
 from clear_models.decoder.generator import SPEC as DECODER
 from clear_models.planner import STAGES, ClearPlanner, Plan
 from clear_models.scheduler.config import SchedulerConfig
@@ -101,9 +101,9 @@ def _scorer(folder: Path) -> tuple[CrossAttentionScorer, dict]:
 
 
 def _memory(dataset: Dataset, source: str, tokens: list[str]) -> SceneMemory:
-    """The memory a network was trained on (its export's ``memory``: llm:<hash> | visual:<encoder>)."""
-    kind, _, what = source.partition(":")
-    memory = scene_memory(dataset, kind, tokens, what if kind == "visual" else "bev")
+    """The memory a network was trained on (its export's ``memory``: llm:<hash> | visual:<encoder> | both:…)."""
+    kind, encoder, _ = source_parts(source)
+    memory = scene_memory(dataset, kind, tokens, encoder or "bev")
     if memory.source != source:
         raise ConfigError(f"{dataset.root}: a network was trained on {source} but the dataset has {memory.source}; "
                           "rerun `clear-data llm-features` with its LLM or retrain it")

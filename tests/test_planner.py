@@ -200,3 +200,15 @@ def test_plan_refuses_a_scorer_trained_on_another_decoder(planned, tmp_path, cap
     assert cli(args) == 0  # the decoder it was trained with
 
 
+
+
+def test_both_memory_keeps_vision_beside_h_llm_tagged_by_source():
+    from clear_models.data.memory import SceneMemory, both_memory, source_parts
+
+    visual = SceneMemory(["s"], np.ones((1, 3, 4), np.float16), np.ones((1, 3), bool), "visual:bev")
+    llm = SceneMemory(["s"], np.full((1, 2, 6), 2, np.float16), np.array([[True, False]]), "llm:abc")
+    both = both_memory(visual, llm)
+    assert both.states.shape == (1, 5, 8) and both.mask.tolist() == [[True, True, True, True, False]]
+    assert both.states[0, :3, :4].tolist() == [[1] * 4] * 3 and both.states[0, :3, 4:6].max() == 0  # padded
+    assert both.states[0, :, 6].tolist() == [1, 1, 1, 0, 0] and both.states[0, :, 7].tolist() == [0, 0, 0, 1, 1]
+    assert source_parts(both.source) == ("both", "bev", "llm:abc")

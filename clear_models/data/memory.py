@@ -1,8 +1,11 @@
-"""What the scheduler and the scorer cross-attend to, per scene: H_LLM (``llm_features``) or the visual
-``features`` — one array layout for both, (S, M, D) float16 tokens and an (S, M) mask.
+"""What the scheduler and the scorer cross-attend to, per scene: H_LLM (``llm_features``), the visual
+``features``, or both — one array layout for all, (S, M, D) float16 tokens and an (S, M) mask.
 
 H_LLM of a scene is (L layers, K tokens, D); its memory is the L·K states flattened, the token mask
-repeated over layers. The visual memory is the feature token grid, every token valid.
+repeated over layers. The visual memory is the feature token grid, every token valid. ``both`` is
+the paper's LLM scorer with its vision kept: the two token sets side by side, each zero-padded to
+the wider width plus a one-hot source column (the memory projection learns a source embedding from
+it), so H_LLM adds to vision instead of replacing it.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from clear_models.data.scenes import features_of
 from clear_models.llm.features import read_llm_features
 
 LLM_FEATURES = "llm_features"
-MEMORIES = ("llm", "visual")  # H_LLM (llm_features) | the visual features table (the scorer of ablation row a)
+MEMORIES = ("llm", "visual", "both")  # H_LLM (llm_features) | the visual features (ablation row a) | both
 
 
 @dataclass(frozen=True)
@@ -57,8 +60,35 @@ def visual_memory(dataset: Dataset, encoder: str, tokens: list[str]) -> SceneMem
     return SceneMemory(list(tokens), grid, np.ones(grid.shape[:2], bool), f"visual:{encoder}")
 
 
+def both_memory(visual: SceneMemory, llm: SceneMemory) -> SceneMemory:
+    """(S, Tv + Tl, max(Dv, Dl) + 2): the visual tokens, then H_LLM, each padded and tagged by source."""
+    width = max(visual.states.shape[-1], llm.states.shape[-1])
+    parts = []
+    for source, memory in enumerate((visual, llm)):
+        s, m, d = memory.states.shape
+        states = np.zeros((s, m, width + 2), np.float16)
+        states[..., :d] = memory.states
+        states[..., width + source] = 1
+        parts.append(states)
+    return SceneMemory(visual.tokens, np.concatenate(parts, axis=1), np.concatenate([visual.mask, llm.mask], axis=1),
+                       f"both:{visual.source.partition(':')[2]}+{llm.source}")
+
+
+def source_parts(source: str) -> tuple[str, str | None, str | None]:
+    """A memory's source → (kind, visual encoder, llm source): llm:<hash> | visual:<encoder> | both:<encoder>+llm:<hash>."""
+    kind, _, what = source.partition(":")
+    if kind == "both":
+        encoder, _, llm = what.partition("+")
+        return kind, encoder, llm
+    return (kind, None, source) if kind == "llm" else (kind, what, None)
+
+
 def scene_memory(dataset: Dataset, kind: str, tokens: list[str], encoder: str = "bev") -> SceneMemory:
-    """kind: llm | visual."""
+    """kind: llm | visual | both."""
     if kind not in MEMORIES:
         raise ConfigError(f"memory must be one of {MEMORIES}, got {kind!r}")
-    return llm_memory(dataset, tokens) if kind == "llm" else visual_memory(dataset, encoder, tokens)
+    if kind == "llm":
+        return llm_memory(dataset, tokens)
+    if kind == "visual":
+        return visual_memory(dataset, encoder, tokens)
+    return both_memory(visual_memory(dataset, encoder, tokens), llm_memory(dataset, tokens))
