@@ -26,6 +26,9 @@ from clear_data.navsim.stage import INGEST, log_shards
 from clear_data.qa import scene_prompts
 from clear_data.qa.table import STAGE as QA_STAGE
 from clear_data.tables import Dataset, digest_json
+from pipelines.qa import read_templates
+
+PLAN_QUESTION = read_templates(None).questions["plan"][0]  # the default question: the planning one
 
 
 @dataclass(frozen=True)
@@ -36,6 +39,7 @@ class LlmFeaturesConfig:
     last_k: int = 8  # the last K prompt tokens
     batch_size: int = 8  # prompts per forward pass (part of the inputs: it moves float rounding)
     max_length: int = 1024  # prompt tokens kept (cut from the front)
+    question: str | None = PLAN_QUESTION  # asked after every prompt (the context the LLM trained in); None: none
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -84,7 +88,7 @@ def llm_features_log(shard: str, root: Path, split: str, config: LlmFeaturesConf
     tokens = [t for t in scenes if t in prompts]
     failures = [SceneFailure(t, SceneError(t, f"no generated qa prompt; rerun `{QA_STAGE.command}`"))
                 for t in scenes if t not in prompts]
-    texts = [reader.text(prompts[t]) for t in tokens]
+    texts = [reader.text(prompts[t], config.question) for t in tokens]
     dim = reader.model.config.hidden_size
     if texts:
         hidden = extract_hidden(reader.model, reader.tokenizer, texts, config.layers, config.last_k, config.batch_size,
@@ -117,7 +121,7 @@ def run(config: LlmFeaturesConfig) -> LlmFeaturesSummary:
     prompts = scene_prompts(dataset)  # refuses a missing qa table or another prompt layout
     reader = load_reader(config.checkpoint)
     settings = {**reader.settings(), "layers": list(config.layers), "last_k": config.last_k,
-                "batch_size": config.batch_size, "max_length": config.max_length}
+                "batch_size": config.batch_size, "max_length": config.max_length, "question": config.question}
     shards = sorted(logs)
     inputs, blocked = plan_inputs(shards, lambda s: {**dataset.upstream(INGEST.name, s, INGEST.command),
                                                      **dataset.upstream(QA_STAGE.name, s, QA_STAGE.command),

@@ -299,6 +299,9 @@ def test_llm_features_rows_for_every_scene_deterministic_and_streamed(trained, t
     record = json.loads((run / "llm.json").read_text())
     assert row["model_hash"] == record["hash"] and row["prompt"].endswith("<|im_start|>assistant\n")
     assert "Driving scene." not in row["prompt"] and "system" not in row["prompt"]  # the view the model trained on
+    from pipelines.llm_features import PLAN_QUESTION
+
+    assert PLAN_QUESTION in row["prompt"]  # read in a context it trained in: a scene and a question
     first = _features_files(dataset)
     for marker in dataset.markers("llm_features"):
         dataset.retract("llm_features", marker.shard)

@@ -1,11 +1,13 @@
 """The ``llm_features`` table: per scene the fine-tuned LLM's hidden states H_LLM over the scene prompt.
 
 What the model reads per scene is the scene description the QA questions are asked after
-(``qa.prompt``, :func:`clear_data.qa.scene_prompts`: no question, no answer) seen through the
-checkpoint's prompt view and wrapped as the model was trained —
-``chat_prefix(view(prompt), None, system)`` — so its last tokens are ``<|im_end|>``,
+(``qa.prompt``, :func:`clear_data.qa.scene_prompts`) seen through the checkpoint's prompt view,
+followed by one fixed question, wrapped as the model was trained —
+``chat_prefix(view(prompt), question, system)`` — so the states are read in a context the LLM
+trained on (every training sequence had a question; by default the planning question, whose answer
+is the trajectory the scorer ranks) and its last tokens are ``<|im_end|>``,
 ``<|im_start|>assistant`` and a newline: the same in every scene, placed where the model starts
-an answer and attending to all of the prompt. Of those the table keeps the chosen layers at the
+an answer and attending to all of the prompt. ``question=None`` reads the bare prompt. Of those the table keeps the chosen layers at the
 last K tokens, (L, K, D) float16, with a (K,) mask (:mod:`~clear_models.llm.hidden`).
 
 A checkpoint directory is anything :func:`~clear_models.llm.model.load_base` reads; a
@@ -44,8 +46,8 @@ class SceneReader:
     view: PromptView = field(default_factory=PromptView)
     system: bool = True
 
-    def text(self, prompt: str) -> str:
-        return chat_prefix(view_prompt(prompt, self.view), None, SYSTEM if self.system else None)
+    def text(self, prompt: str, question: str | None = None) -> str:
+        return chat_prefix(view_prompt(prompt, self.view), question, SYSTEM if self.system else None)
 
     def settings(self) -> dict:
         return {"model_hash": self.hash, "view": asdict(self.view), "system": self.system}

@@ -87,7 +87,7 @@ def _train(args) -> int:
 def _add_llm_features(sub):
     p = parser(sub, "llm-features", "hidden states of the fine-tuned LLM per scene prompt → table llm_features",
                description="Hidden states H_LLM of the fine-tuned LLM per scene → table llm_features: the scene prompt of "
-                           "the qa table (no question, no answer), as the checkpoint was trained to read it, the chosen\n"
+                           "the qa table and one fixed question (no answer), as the checkpoint was trained to read it, the chosen\n"
                            "layers at the last K tokens, float16, with the model hash. A new checkpoint redoes every shard.")
     dataset_arg(p)
     p.add_argument("--checkpoint", type=Path, required=True, metavar="DIR",
@@ -97,14 +97,18 @@ def _add_llm_features(sub):
     p.add_argument("--last-k", type=int, default=8, help="keep the last K prompt tokens")
     p.add_argument("--batch-size", type=int, default=8, help="prompts per forward pass")
     p.add_argument("--max-length", type=int, default=1024, help="prompt tokens kept (cut from the front)")
+    p.add_argument("--question", default=None, metavar="TEXT",
+                   help="the question asked after every scene prompt (default: the QA templates' planning question; "
+                        "'' for none: the bare prompt)")
     p.set_defaults(func=_llm_features)
 
 
 def _llm_features(args) -> int:
-    from pipelines.llm_features import LlmFeaturesConfig, run
+    from pipelines.llm_features import PLAN_QUESTION, LlmFeaturesConfig, run
 
+    question = PLAN_QUESTION if args.question is None else (args.question or None)
     summary = run(LlmFeaturesConfig(args.dataset, args.checkpoint, tuple(args.layers), args.last_k, args.batch_size,
-                                    args.max_length))
+                                    args.max_length, question))
     print(summary.render())
     return summary.exit_code
 
