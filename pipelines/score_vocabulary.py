@@ -2,8 +2,9 @@
 ``vocabulary_scores`` (one shard per log and setting).
 
 The setting (metric, progress mode, human filter, EC option, K) names the partition, so the
-labels GTRS wants (``--metric epdms --progress-mode gen_gt``) and those WoTE wants (``--metric
-pdms --progress-mode pool``) live side by side. A shard's inputs are its log's ingest shard, its
+labels GTRS/ZTRS want (``--metric epdms --progress-mode gen_gt --rule ztrs``) and those WoTE wants
+(``--metric pdms --progress-mode pool --rule wote``) live side by side. A 10 Hz vocabulary is
+scored from its own 40 poses, a goal-point vocabulary gets its goal-DAC labels only. A shard's inputs are its log's ingest shard, its
 metric cache, the vocabulary (by content), the setting and the schema: a changed input redoes it,
 a re-imported vocabulary retracts it. The scoring itself is ``clear_data.labels``.
 """
@@ -33,6 +34,7 @@ class ScoreVocabularyConfig:
     vocabulary_size: int | None = None  # K; None = the largest vocabulary present
     human_filter: bool = True
     ec: str = "none"
+    rule: str = "navsim"  # navsim | ztrs | wote (clear_data.labels.rules)
     workers: int = 1
     backend: str = "loky"
     scenes_per_file: int = 64
@@ -50,7 +52,7 @@ class ScoreVocabularyConfig:
 
     @property
     def settings(self) -> LabelSettings:
-        return LabelSettings(self.metric, self.progress_mode, self.human_filter, self.ec)
+        return LabelSettings(self.metric, self.progress_mode, self.human_filter, self.ec, self.rule)
 
 
 @dataclass(frozen=True)

@@ -65,8 +65,9 @@ class VocabularySummary:
             return f"vocabulary: K={self.size} already complete for these inputs"
         counts = ", ".join(f"{k} {v}" for k, v in sorted(self.maneuvers.items(), key=lambda kv: -kv[1]))
         if self.source != "kmeans":
-            return (f"vocabulary: K={self.size} {self.source} ({self.source_hz} Hz source, scored at 2 Hz) in "
-                    f"{self.seconds:.1f} s\n  entry maneuvers: {counts}")
+            rate = ("goal points (t = 4 s): goal-DAC labels only" if self.source_hz == 0 else
+                    f"{self.source_hz} Hz source, scored at {self.source_hz} Hz")
+            return (f"vocabulary: K={self.size} {self.source} ({rate}) in {self.seconds:.1f} s\n  entry maneuvers: {counts}")
         state = "converged" if self.converged else "hit max_iter"
         return (f"vocabulary: K={self.size} from {self.trajectories} expert futures in {self.seconds:.1f} s "
                 f"({self.iterations} Lloyd iterations, {state}, mean sq. distance {self.inertia / self.trajectories:.3f} m²)\n"

@@ -26,19 +26,22 @@ from pipelines.score_vocabulary import ScoreVocabularyConfig, run
 
 K = 16  # pipeline_dataset's vocabulary
 RUNS = {"gtrs": dict(metric="epdms", progress_mode="gen_gt"),
+        "ztrs": dict(metric="epdms", progress_mode="gen_gt", rule="ztrs"),
         "wote": dict(metric="pdms", progress_mode="pool"),
+        "wote10": dict(metric="pdms", progress_mode="pool", rule="wote"),
         "same": dict(metric="epdms", ec="same-entry"),
         "expert": dict(metric="epdms", ec="expert", human_filter=False)}
 
 
 def setting(name: str) -> str:
     kw = RUNS[name]
-    return LabelSettings(kw["metric"], kw.get("progress_mode", "official"), kw.get("human_filter", True), kw.get("ec", "none")).name(K)
+    return LabelSettings(kw["metric"], kw.get("progress_mode", "official"), kw.get("human_filter", True), kw.get("ec", "none"),
+                         kw.get("rule", "navsim")).name(K)
 
 
 @pytest.fixture(scope="module")
 def labelled(pipeline_dataset, tmp_path_factory):
-    """A copy of ``pipeline_dataset`` labelled in the four settings (EC ones on the first log only)."""
+    """A copy of ``pipeline_dataset`` labelled in the six settings (EC ones on the first log only)."""
     root = tmp_path_factory.mktemp("labels") / "ds"
     shutil.copytree(pipeline_dataset.root, root)
     first = sorted(m.shard for m in Dataset(root).markers("ingest") if "map_location" in m.extra)[0]
@@ -74,6 +77,7 @@ def test_every_row_records_its_setting(labelled):
             assert row["metric"] == kw["metric"] and row["progress_mode"] == kw.get("progress_mode", "official")
             assert row["human_filter"] == (kw.get("human_filter", True) and kw["metric"] == "epdms")
             assert row["ec_mode"] == kw.get("ec", "none") and row["vocabulary_size"] == K and row["vocabulary"] == digest
+            assert row["rule"] == kw.get("rule", "navsim") and row["scored_hz"] == 2
             assert all(len(row[c]) == K for c in ("nc", "dac", "ep", "score", "goal_dac", "progress_m"))
             assert (row["comfort"] is None) == (kw["metric"] == "epdms") and (row["lk"] is None) == (kw["metric"] == "pdms")
     scenes = labelled.read("scenes").num_rows
@@ -114,6 +118,27 @@ def test_gen_gt_rows_follow_the_formula(labelled):
             np.testing.assert_array_equal(row["ep"][ones], official[token]["ep"][ones])
             checked += int(ones.sum())
     assert checked > 0
+
+
+def test_ztrs_rule_keeps_the_score_from_before_the_filter(labelled):
+    """Every sub-score as the navsim rule; pdm_score the unfiltered aggregate, or ones where the human fails a product term."""
+    ztrs, navsim = rows(labelled, "ztrs"), rows(labelled, "gtrs")
+    assert ztrs.keys() == navsim.keys()
+    for token, row in ztrs.items():
+        for column in ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "progress_m", "goal_dac"):
+            np.testing.assert_array_equal(row[column], navsim[token][column], err_msg=column)
+        if not row["human_failed"]:
+            np.testing.assert_array_equal(row["score"], navsim[token]["score"])
+
+
+def test_wote_rule_multiplies_ddc_in(labelled):
+    for row in rows(labelled, "wote10").values():
+        product = row["nc"] * row["dac"] * row["ddc"]
+        masked = row["progress_m"] * product
+        best = masked.max()
+        expected = masked / best if best > 5.0 else np.where(product == 0.0, 0.0, 1.0)
+        np.testing.assert_array_equal(row["ep"], expected)
+        np.testing.assert_array_equal(row["score"], product * ((5 * row["ep"] + 5 * row["ttc"]) + 2 * row["comfort"]) / 12)
 
 
 def test_pool_rows_follow_the_formula(labelled):
@@ -242,25 +267,30 @@ def exported(labelled, tmp_path_factory):
     return {name: export(config) for name, config in configs.items()}
 
 
+GTRS_LABELS, GTRS_VOCAB = "traj_pdm_v2/ori/navtrain_{k}{sub}.pkl", "traj_final/{k}.npy"  # ZTRS / GTRS config paths
+WOTE_DIR = "dataset/extra_data/planning_vb"
+
+
 def test_gtrs_export_is_what_the_gtrs_agent_loads(labelled, exported):
-    result, ours = exported["gtrs"], rows(labelled, "gtrs")
-    assert result.source.describe["setting"] == setting("gtrs")  # the gen_gt, filter-on, no-EC setting was picked
-    data = (result.result.out / f"vocab_pdm_score_{K}.pkl").read_bytes()
+    result, ours = exported["gtrs"], rows(labelled, "ztrs")
+    assert result.source.describe["setting"] == setting("ztrs")  # the gen_gt, filter-on, no-EC, ZTRS-rule setting
+    path = result.result.out / GTRS_LABELS.format(k=K, sub="")
+    data = path.read_bytes()
     assert b"numpy._core" not in data and b"numpy.core.multiarray" in data  # loadable by a NAVSIM env's NumPy 1.x
     tokens = sorted(ours)
-    full, batch = gtrs_load(result.result.out / f"vocab_pdm_score_{K}.pkl", tokens, K)
+    full, batch = gtrs_load(path, tokens, K)
     assert sorted(full) == tokens
     for token in tokens:
         for key, name in OURS.items():
             np.testing.assert_array_equal(full[token][key], ours[token][name].astype(np.float16), err_msg=key)
-    vocab = np.load(result.result.out / f"{K}.npy")
+    vocab = np.load(result.result.out / GTRS_VOCAB.format(k=K))
     assert vocab.dtype == np.float32 and vocab.shape == (K, 40, 3)
     sampled = vocab[:, [5 * k - 1 for k in range(1, 9)]]  # gtrs_agent: rows 4, 9, …, 39
     np.testing.assert_array_equal(sampled, read_vocabulary(labelled, K).poses.astype(np.float32))
     # --shards 3: contiguous parts whose dict union (merge_subsets.py) is the whole
     merged = {}
     for i in (1, 2, 3):
-        with open(exported["gtrs3"].result.out / f"vocab_pdm_score_{K}_sub{i}.pkl", "rb") as f:
+        with open(exported["gtrs3"].result.out / GTRS_LABELS.format(k=K, sub=f"_sub{i}"), "rb") as f:
             part = pickle.load(f)
         assert abs(len(part) - len(tokens) / 3) < 1
         merged.update(part)
@@ -268,7 +298,8 @@ def test_gtrs_export_is_what_the_gtrs_agent_loads(labelled, exported):
 
 
 def test_wote_export_is_what_the_wote_target_builder_loads(labelled, exported):
-    out, ours = exported["wote"].result.out, rows(labelled, "wote")
+    out, ours = exported["wote"].result.out / WOTE_DIR, rows(labelled, "wote10")
+    assert exported["wote"].source.describe["setting"] == setting("wote10")
     sim = wote_load(out / f"formatted_pdm_score_{K}.npy")
     assert sorted(sim) == sorted(ours)
     full = np.load(out / f"formatted_pdm_score_{K}.npy", allow_pickle=True).item()
@@ -285,10 +316,10 @@ def test_wote_export_is_what_the_wote_target_builder_loads(labelled, exported):
 def test_goalflow_export_is_what_the_goalflow_dataset_loads(labelled, exported):
     out, ours = exported["goalflow"].result.out, rows(labelled, "gtrs")
     for token, row in ours.items():
-        label = goalflow_load(out, token)
+        label = goalflow_load(out / "dac_label", token)
         assert label.shape == (K,) and set(np.unique(label)) <= {0.0, 1.0}
         np.testing.assert_array_equal(label, row["goal_dac"].astype(np.float32))
-    goals = np.load(out / f"cluster_points_{K}_.npy")
+    goals = np.load(out / "data" / f"cluster_points_{K}_.npy")
     np.testing.assert_array_equal(goals, read_vocabulary(labelled, K).poses[:, -1])
 
 
@@ -297,9 +328,9 @@ def test_pool_exports_match_the_candidates_table(labelled, exported):
     pools = {t: g for t, g in table.groupby("scene_token")}
     m = len(next(iter(pools.values())))
     out = {f: exported[f"pools_{f}"].result.out for f in ("gtrs", "wote", "goalflow")}
-    full, _ = gtrs_load(out["gtrs"] / f"vocab_pdm_score_{m}.pkl", sorted(pools), m)
-    sim = wote_load(out["wote"] / f"formatted_pdm_score_{m}.npy")
-    with open(out["gtrs"] / f"trajectories_{m}.pkl", "rb") as f:
+    full, _ = gtrs_load(out["gtrs"] / GTRS_LABELS.format(k=m, sub=""), sorted(pools), m)
+    sim = wote_load(out["wote"] / WOTE_DIR / f"formatted_pdm_score_{m}.npy")
+    with open(out["gtrs"] / "traj_pdm_v2" / "ori" / f"trajectories_{m}.pkl", "rb") as f:
         trajectories = pickle.load(f)
     for token, pool in pools.items():
         for key, name in OURS.items():
@@ -307,7 +338,8 @@ def test_pool_exports_match_the_candidates_table(labelled, exported):
             np.testing.assert_array_equal(full[token][key], pool[column].to_numpy().astype(np.float16), err_msg=key)
         wote = np.vstack([pool[f"pdms_{c}"].to_numpy() for c in ("nc", "dac", "ep", "ttc", "comfort")]).astype(np.float32)
         np.testing.assert_array_equal(sim[token], wote)
-        np.testing.assert_array_equal(goalflow_load(out["goalflow"], token), pool["pdms_dac"].to_numpy().astype(np.float32))
+        np.testing.assert_array_equal(goalflow_load(out["goalflow"] / "dac_label", token),
+                                      pool["pdms_dac"].to_numpy().astype(np.float32))
         poses = np.stack([np.stack(p) for p in pool["poses"]]).astype(np.float32)
         assert trajectories[token].dtype == np.float32 and np.array_equal(trajectories[token], poses)
 

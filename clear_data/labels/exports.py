@@ -1,20 +1,25 @@
 """Label files in the layouts the field's training code loads, from a :class:`LabelSource`.
 
-What each consumer reads (checked against its code; see the README section for the commands):
+What each consumer reads (checked against its code; see the README section for the commands),
+at the paths of its default configs under ``--out`` (``LAYOUTS``):
 
 * ``gtrs`` — GTRS-Dense / Hydra-MDP / ZTRS / DriveSuprim: ``pickle.load`` of one dict, token →
   {9 keys: (K,) float16} (ZTRS ``pdm_score_full_v2``; the agent indexes
-  ``vocab_pdm_score_full[token][key]`` for every token of a batch and maps NC/DDC 0.5 → 0 itself),
-  and the vocabulary ``traj_final/{K}.npy``: float32 (K, 40, 3) at 10 Hz, rows 4, 9, …, 39 being
-  the scored 2 Hz poses. ``--shards N`` writes ``_sub{i}`` files, merged by dict union as their
+  ``vocab_pdm_score_full[token][key]`` for every token of a batch and maps NC/DDC 0.5 → 0 itself)
+  at ``traj_pdm_v2/ori/navtrain_{K}.pkl`` (their ``pdm_gt_path`` under ``$OPENSCENE_DATA_ROOT``;
+  GTRS-Aug's ``ori_vocab_pdm_score_full_path`` under ``$NAVSIM_TRAJPDM_ROOT``), and the vocabulary
+  ``traj_final/{K}.npy`` (their ``vocab_path`` under ``$NAVSIM_DEVKIT_ROOT``): float32 (K, 40, 3) at
+  10 Hz. ``--shards N`` writes ``_sub{i}`` files, merged by dict union as their
   ``merge_subsets.py`` does;
 * ``wote`` — ``np.load(path, allow_pickle=True).item()``: token → {'valid': True,
   'trajectory_scores': [one dict of 7 (K,) float64 arrays]}, beside ``trajectory_anchors_{K}.npy``
-  (K, 8, 3) float32 (``WoTE_targets.py`` reads NC, DAC, EP, TTC, comfort);
-* ``goalflow`` — one ``{token}.gz.npz`` per token whose first member (``array1``) is the (K,) DAC
-  label (``load_feature_from_npz`` casts it to float32), beside ``cluster_points_{K}_.npy``, the
-  (K, 3) goal points (each entry's final pose). From a vocabulary the label is the goal-point DAC
-  (``goal_dac``, as ``run_dac_score.py``); from pools the trajectory DAC (the only one a pool has).
+  (K, 8, 3) float32 (``WoTE_targets.py`` reads NC, DAC, EP, TTC, comfort), both in
+  ``dataset/extra_data/planning_vb/`` (the WoTE repository's paths);
+* ``goalflow`` — one ``dac_label/{token}.gz.npz`` per token whose first member (``array1``) is the
+  (K,) DAC label (``load_feature_from_npz`` casts it to float32; pass ``dac_label_path=OUT/dac_label``),
+  beside ``data/cluster_points_{K}_.npy`` (its ``voc_path`` under ``$NAVSIM_DEVKIT_ROOT``), the (K, 3)
+  goal points. From a vocabulary the label is the goal-point DAC (``goal_dac``, as
+  ``run_dac_score.py``); from pools the trajectory DAC (the only one a pool has).
 
 Pools (K = the scene's pool) write the same label files plus ``trajectories_{K}.pkl``: token →
 (K, 8, 3) float32 2 Hz poses, since every scene has its own candidates. Every file is written
@@ -52,11 +57,20 @@ class ExportFormat:
     convention: str | None  # the EP mode of the consumer's own label generator (None: it reads no EP)
     shardable: bool  # --shards N applies
     prefer: tuple[str, ...] = ()  # setting parts to prefer when several fit (its own generator's choices)
+    rule: str | None = None  # the label rule of its own generator (None: it reads no aggregate)
 
 
-FORMATS = {f.name: f for f in (ExportFormat("gtrs", "epdms", "gen_gt", True, ("gen_gt", "hf_on", "ec_none")),
-                               ExportFormat("wote", "pdms", "pool", True, ("pool",)),
+FORMATS = {f.name: f for f in (ExportFormat("gtrs", "epdms", "gen_gt", True, ("gen_gt", "hf_on", "ec_none", "ztrs"), "ztrs"),
+                               ExportFormat("wote", "pdms", "pool", True, ("pool", "wote"), "wote"),
                                ExportFormat("goalflow", None, None, False))}
+# where each file goes under --out: the consumer's default config paths (relative to the env roots named above)
+LAYOUTS = {"gtrs": {"labels": "traj_pdm_v2/ori/navtrain_{k}{sub}.pkl", "vocabulary": "traj_final/{k}.npy",
+                    "trajectories": "traj_pdm_v2/ori/trajectories_{k}.pkl"},
+           "wote": {"labels": "dataset/extra_data/planning_vb/formatted_pdm_score_{k}{sub}.npy",
+                    "vocabulary": "dataset/extra_data/planning_vb/trajectory_anchors_{k}.npy",
+                    "trajectories": "dataset/extra_data/planning_vb/trajectories_{k}.pkl"},
+           "goalflow": {"labels": "dac_label/{token}.gz.npz", "vocabulary": "data/cluster_points_{k}_.npy",
+                        "trajectories": "data/trajectories_{k}.pkl"}}
 
 
 @dataclass(frozen=True)
@@ -120,7 +134,9 @@ class _Staged:
         self.out.mkdir(parents=True, exist_ok=True)
 
     def open(self, name: str):
-        tmp = self.out / f".{name}.{uuid.uuid4().hex[:12]}.tmp"
+        target = self.out / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.parent / f".{target.name}.{uuid.uuid4().hex[:12]}.tmp"
         handle = os.fdopen(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), "wb")  # the umask applies
         self.files[name] = (tmp, handle)
         return handle
@@ -143,9 +159,8 @@ def _shard_of(index: int, total: int, shards: int) -> int:
 
 
 def _names(fmt: str, k: int, shards: int) -> list[str]:
-    stem = {"gtrs": f"vocab_pdm_score_{k}", "wote": f"formatted_pdm_score_{k}"}[fmt]
-    suffix = ".pkl" if fmt == "gtrs" else ".npy"
-    return [stem + suffix] if shards == 1 else [f"{stem}_sub{i + 1}{suffix}" for i in range(shards)]
+    pattern = LAYOUTS[fmt]["labels"]
+    return [pattern.format(k=k, sub="")] if shards == 1 else [pattern.format(k=k, sub=f"_sub{i + 1}") for i in range(shards)]
 
 
 def _notes(fmt: ExportFormat, source: LabelSource) -> tuple[str, ...]:
@@ -155,6 +170,9 @@ def _notes(fmt: ExportFormat, source: LabelSource) -> tuple[str, ...]:
                      + (" (score-vocabulary --progress-mode " + fmt.convention + ")" if source.kind == "vocabulary" else ""))
     if fmt.name == "gtrs" and source.kind == "vocabulary" and "-ec_none-" not in source.describe["setting"]:
         notes.append("pdm_score includes EC (the GTRS/ZTRS pdm_score has none: --ec none)")
+    if fmt.rule is not None and source.kind == "vocabulary" and source.rule != fmt.rule:
+        notes.append(f"label rule {source.rule}: {fmt.name}'s own generator writes rule {fmt.rule} "
+                     f"(score-vocabulary --rule {fmt.rule})")
     return tuple(notes)
 
 
@@ -168,6 +186,9 @@ def check_export(fmt_name: str, source: LabelSource, vocabulary: VocabularyFiles
         raise ConfigError(f"--shards {shards}: {fmt.name} takes --shards >= 1" + ("" if fmt.shardable else " only as 1"))
     if (vocabulary is None) != (source.kind == "pools"):
         raise ConfigError("export: a vocabulary source needs its vocabulary, a pools source none")
+    if source.kind == "vocabulary" and source.scored_hz == 0 and fmt.name != "goalflow":
+        raise ConfigError(f"--format {fmt.name}: setting {source.describe['setting']} holds goal points, which have only "
+                          "the goal-DAC label (--format goalflow)")
     return fmt
 
 
@@ -208,13 +229,15 @@ def _write(fmt: ExportFormat, source: LabelSource, staged: _Staged, vocabulary: 
             prefix, suffix = npy_object_prefix() if fmt.name == "wote" else (b"\x80\x03", b".")
             streams = [DictStream(staged.open(name), prefix, suffix) for name in _names(fmt.name, k, shards)]
         if trajectories is None and labels.poses is not None:
-            trajectories = DictStream(staged.open(f"trajectories_{k}.pkl"))
+            trajectories = DictStream(staged.open(LAYOUTS[fmt.name]["trajectories"].format(k=k)))
         if fmt.name == "gtrs":
             streams[_shard_of(i, total, shards)].add(labels.scene_token, gtrs_entry(labels))
         elif fmt.name == "wote":
             streams[_shard_of(i, total, shards)].add(labels.scene_token, wote_entry(labels))
         else:
-            atomic_write_bytes(staged.out / f"{labels.scene_token}.gz.npz", npz_bytes(array1=goalflow_label(labels)))
+            path = staged.out / LAYOUTS["goalflow"]["labels"].format(token=labels.scene_token)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(path, npz_bytes(array1=goalflow_label(labels)))
         if trajectories is not None:
             trajectories.add(labels.scene_token, labels.poses.astype(np.float32))
         progress(1)
@@ -229,10 +252,12 @@ def _write_vocabulary(fmt: str, vocabulary: VocabularyFiles, staged: _Staged, k:
     """The vocabulary in the consumer's own layout beside its labels."""
     from clear_data.trajectory.imports import upsample_to_10hz
 
+    name = LAYOUTS[fmt]["vocabulary"].format(k=k)
     if fmt == "gtrs":  # traj_final/{K}.npy: float32 (K, 40, 3), 10 Hz
         poses = vocabulary.source_poses if vocabulary.source_hz == 10 else upsample_to_10hz(vocabulary.poses)
-        staged.open(f"{k}.npy").write(npy_bytes(poses.astype(np.float32)))
+        staged.open(name).write(npy_bytes(poses.astype(np.float32)))
     elif fmt == "wote":  # trajectory_anchors_{K}.npy: float32 (K, 8, 3), 2 Hz
-        staged.open(f"trajectory_anchors_{k}.npy").write(npy_bytes(vocabulary.poses.astype(np.float32)))
-    else:  # cluster_points_{K}_.npy: (K, 3) goal points, the final poses
-        staged.open(f"cluster_points_{k}_.npy").write(npy_bytes(vocabulary.poses[:, -1].astype(np.float64)))
+        staged.open(name).write(npy_bytes(vocabulary.poses.astype(np.float32)))
+    else:  # cluster_points_{K}_.npy: (K, 3) goal points (an imported file's own, else the final poses)
+        goals = vocabulary.source_poses[:, -1] if vocabulary.source_hz == 0 else vocabulary.poses[:, -1]
+        staged.open(name).write(npy_bytes(goals.astype(np.float64)))

@@ -18,13 +18,14 @@ import numpy as np
 
 from clear_data.errors import ClearDataError, SceneError
 from clear_data.jobs import SceneFailure, ShardResult, failures_table
-from clear_data.labels.score import CHUNK, ec_reference, score_entries
+from clear_data.labels.score import CHUNK, ec_reference, score_entries, score_goals
 from clear_data.labels.settings import LabelSettings
 from clear_data.labels.table import STAGE, TABLE, scores_table
 from clear_data.pdm.cache.table import caches_from_table
 from clear_data.tables import Dataset
 from clear_data.trajectory.experts import read_log_experts
-from clear_data.trajectory.tables import read_vocabulary
+from clear_data.trajectory.imports import GOAL_HZ
+from clear_data.trajectory.tables import read_source_poses, read_vocabulary
 
 
 @dataclass(frozen=True)
@@ -56,12 +57,21 @@ def _scene_order(dataset: Dataset, cache_table: str, split: str, log: str):
     return table, {t: i for i, t in enumerate(tokens)}, [tokens[i] for i in order]
 
 
+def scored_poses(dataset: Dataset, k: int) -> tuple[np.ndarray, int]:
+    """The entries as scored and their rate: a 10 Hz source's own 40 poses, a goal-point vocabulary's goals
+    (K, 1, 3), else the 2 Hz poses (K, 8, 3)."""
+    source, hz = read_source_poses(dataset, k)
+    if hz in (10, GOAL_HZ):
+        return source, hz
+    return read_vocabulary(dataset, k).poses, 2
+
+
 def label_log(shard: str, dataset: Dataset, log: str, split: str, plan: LabelPlan, inputs: dict, progress) -> ShardResult:
     """Labels of one log's scenes under ``plan``, committed part by part with the shard's marker."""
     cpu_start = time.process_time()
     settings, k = plan.settings, plan.vocabulary_size
     version = settings.version
-    poses = read_vocabulary(dataset, k).poses  # (K, 8, 3)
+    poses, hz = scored_poses(dataset, k)
     experts = read_log_experts(dataset, split, log)
     scenes = dataset.read_shard("scenes", log, {"split": split}, columns=["scene_token", "prev_scene_token"])
     preceding = dict(zip(scenes.column("scene_token").to_pylist(), scenes.column("prev_scene_token").to_pylist()))
@@ -80,16 +90,19 @@ def label_log(shard: str, dataset: Dataset, log: str, split: str, plan: LabelPla
         for token in chunk:
             adjacent = previous if previous_token is not None and preceding.get(token) == previous_token else None
             try:
-                labels, frames = score_entries(settings, caches[token], poses, experts.get(token, (None,))[0],
-                                               previous=adjacent, previous_scene=previous_token, chunk=plan.chunk)
+                if hz == GOAL_HZ:
+                    labels, frames = score_goals(settings, caches[token], poses), None
+                else:
+                    labels, frames = score_entries(settings, caches[token], poses, experts.get(token, (None,))[0],
+                                                   previous=adjacent, previous_scene=previous_token, chunk=plan.chunk)
                 rows.append(labels)
-                previous_token, previous = token, ec_reference(settings, frames, k)
+                previous_token, previous = token, (ec_reference(settings, frames, k) if frames else None)
             except ClearDataError as exc:  # recorded; the next scene has no EC partner
                 failures.append(SceneFailure(token, exc))
                 previous_token, previous = None, None
             progress(1)
         if rows:
-            writer.write(TABLE, scores_table(rows, log, settings, k, plan.vocabulary_digest),
+            writer.write(TABLE, scores_table(rows, log, settings, k, plan.vocabulary_digest, hz),
                          {"split": split, "setting": plan.setting}, part_name(log, part))
             scored += len(rows)
     writer.write("failures", failures_table(shard, failures), {"stage": STAGE.name})

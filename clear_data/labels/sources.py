@@ -43,6 +43,8 @@ class LabelSource:
     files: tuple[tuple[Path, str], ...]  # (part file, split), in path order
     describe: dict = field(default_factory=dict)  # recorded in the export's export.json
     vocabulary_size: int | None = None  # K of a vocabulary source
+    rule: str = "navsim"  # the label rule of a vocabulary source (clear_data.labels.rules); pools: navsim
+    scored_hz: int = 2  # the entries' pose rate as scored (0: goal points)
 
     @property
     def rows(self) -> int:
@@ -99,10 +101,12 @@ def vocabulary_source(dataset: Dataset, setting: str | None = None, metric: str 
                   if _partition(p, "setting") == chosen[0] and (split is None or _partition(p, "split") == split))
     if not files:
         raise NoDataError(f"{dataset.root}: setting {chosen[0]} has no rows{f' in split {split}' if split else ''}")
-    head = pq.read_table(files[0][0], columns=["metric", "progress_mode", "vocabulary_size", "vocabulary"]).slice(0, 1).to_pylist()[0]
+    head = pq.read_table(files[0][0], columns=["metric", "progress_mode", "vocabulary_size", "vocabulary", "rule",
+                                               "scored_hz"]).slice(0, 1).to_pylist()[0]
     return LabelSource("vocabulary", head["metric"], head["progress_mode"], files,
-                       {"source": "vocabulary", "setting": chosen[0], "vocabulary": head["vocabulary"]},
-                       int(head["vocabulary_size"]))
+                       {"source": "vocabulary", "setting": chosen[0], "vocabulary": head["vocabulary"], "rule": head["rule"],
+                        "scored_hz": head["scored_hz"]},
+                       int(head["vocabulary_size"]), head["rule"], int(head["scored_hz"]))
 
 
 def _vocabulary_scenes(path: Path, split: str, metric: str) -> Iterator[SceneLabelSet]:

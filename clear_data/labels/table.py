@@ -35,7 +35,7 @@ def _strings(value: str, n: int) -> pa.Array:
 
 
 def scores_table(scenes: Sequence[EntryScores], log_name: str, settings: LabelSettings, vocabulary_size: int,
-                 vocabulary_digest: str) -> pa.Table:
+                 vocabulary_digest: str, scored_hz: int = 2) -> pa.Table:
     """Rows of one part file (without the split and setting partition columns)."""
     version = settings.version
     z, k = len(scenes), vocabulary_size
@@ -53,6 +53,8 @@ def scores_table(scenes: Sequence[EntryScores], log_name: str, settings: LabelSe
         "progress_mode": _strings(settings.progress_mode, z),
         "human_filter": pa.repeat(pa.scalar(settings.filter_on, pa.bool_()), z),
         "ec_mode": _strings(settings.ec, z),
+        "rule": _strings(settings.rule, z),
+        "scored_hz": pa.repeat(pa.scalar(scored_hz, pa.int64()), z),
         "vocabulary_size": pa.repeat(pa.scalar(k, pa.int64()), z),
         "vocabulary": _strings(vocabulary_digest, z),
         "human_filter_applied": pa.array([s.human_filter_applied for s in scenes], pa.bool_()),

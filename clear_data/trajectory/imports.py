@@ -6,6 +6,11 @@ Planners that train a scorer on a fixed vocabulary ship it in one of a few layou
   rear-axle frame at 10 Hz, t = 0.1 … 4.0 s. Their agents score and imitate rows 4, 9, …, 39
   (t = 0.5 … 4.0 s), so those rows are the 2 Hz poses kept here;
 * WoTE / Hydra-style anchors ``trajectory_anchors_{K}.npy``: (K, 8, 3) at 2 Hz, t = 0.5 … 4.0 s;
+* GoalFlow goal points ``cluster_points_{K}_.npy``: (K, 3), one pose per entry at t = 4 s
+  (``Trajectory(point[None], TrajectorySampling(time_horizon=4.0, interval_length=4.0))`` in its
+  ``run_dac_score.py``), kept with ``source_hz`` 0. Only their goal-DAC label is defined; ``poses``
+  then holds a stand-in path (the straight line from the origin to the goal, for the stages that
+  need 8 poses), which ``score-vocabulary`` does not score;
 * any ``.npy`` of shape (K, 4·hz, 3), or a ``.parquet`` with a ``poses`` column of K rows of
   4·hz × [x, y, heading] (and optionally ``entry_id``, 0 … K−1, giving the row order).
 
@@ -26,6 +31,7 @@ from clear_data.tables.codecs import list_array_to_numpy
 HORIZON_S = 4.0
 SCORED_HZ = 2  # NAVSIM's 8 poses at 0.5 s
 RATES = (2, 10)  # source rates the field ships
+GOAL_HZ = 0  # source_hz of a goal-point vocabulary: one pose at t = 4 s
 CHUNK_ROWS = 4096
 MAX_ABS_HEADING = 2 * np.pi + 1e-6  # beyond this a heading is in degrees or unwrapped past a full turn
 
@@ -34,9 +40,9 @@ MAX_ABS_HEADING = 2 * np.pi + 1e-6  # beyond this a heading is in degrees or unw
 class ImportedVocabulary:
     """A vocabulary file read and checked: row k of every array is entry k of the file."""
 
-    poses: np.ndarray  # (K, 8, 3) 2 Hz, as scored
-    source_poses: np.ndarray  # (K, 4·hz, 3) at source_hz, float64 of what was read
-    source_hz: int
+    poses: np.ndarray  # (K, 8, 3) 2 Hz (a goal-point vocabulary: the stand-in path)
+    source_poses: np.ndarray  # (K, 4·hz, 3) at source_hz, float64 of what was read; goal points (K, 1, 3)
+    source_hz: int  # 2, 10, or GOAL_HZ
     speed0: np.ndarray  # (K,) first source segment's length / its duration, m/s
     source: str  # "import:<file name>"
 
@@ -89,14 +95,42 @@ def _from_rows(path: Path, rows, k: int, num_poses: int, hz: int | None) -> Impo
     return ImportedVocabulary(source[:, scored_rows(rate)], source, rate, first_step * rate, f"import:{path.name}")
 
 
+def goal_stand_in(goals: np.ndarray) -> np.ndarray:
+    """The straight line from the origin to each goal at t = 0.5 … 4 s (heading linear from 0).  (K, 3) → (K, 8, 3)"""
+    goals = np.asarray(goals, dtype=np.float64)
+    w = (np.arange(1, int(HORIZON_S * SCORED_HZ) + 1) / (HORIZON_S * SCORED_HZ))[None, :, None]  # (1, 8, 1)
+    out = w * goals[:, None, :]
+    out[:, -1] = goals  # the goal itself, exactly
+    return out
+
+
+def read_goal_points(path: Path, array: np.ndarray) -> ImportedVocabulary:
+    """GoalFlow's (K, 3) goal points: x, y, heading at t = 4 s in the ego rear-axle frame."""
+    k = len(array)
+    if k < 1:
+        raise ShapeError(f"{path}: no entries")
+    goals = np.empty((k, 1, 3), dtype=np.float64)
+    for start in range(0, k, CHUNK_ROWS):
+        chunk = np.asarray(array[start:start + CHUNK_ROWS], dtype=np.float64)[:, None, :]
+        _check_chunk(path, chunk, start)
+        goals[start:start + len(chunk)] = chunk
+    speed0 = np.hypot(goals[:, 0, 0], goals[:, 0, 1]) / HORIZON_S  # (K,) the mean speed to the goal
+    return ImportedVocabulary(goal_stand_in(goals[:, 0]), goals, GOAL_HZ, speed0, f"import:{path.name}")
+
+
 def read_npy(path: Path, hz: int | None = None) -> ImportedVocabulary:
-    """A (K, T, 3) ``.npy`` (GTRS ``traj_final``, WoTE anchors, …), memory-mapped and read in chunks."""
+    """A (K, T, 3) ``.npy`` (GTRS ``traj_final``, WoTE anchors, …) or (K, 3) goal points, memory-mapped, in chunks."""
     try:
         array = np.load(path, mmap_mode="r", allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise ShapeError(f"{path}: not a numeric .npy file ({exc})") from None
+    if array.ndim == 2 and array.shape[1] == 3 and np.issubdtype(array.dtype, np.number):
+        if hz not in (None, GOAL_HZ):
+            raise ShapeError(f"{path}: (K, 3) goal points have one pose at t = 4 s; --hz {hz} does not apply")
+        return read_goal_points(path, array)
     if array.ndim != 3 or array.shape[2] != 3 or not np.issubdtype(array.dtype, np.number):
-        raise ShapeError(f"{path}: expected a numeric (K, T, 3) array of x, y, heading, got {array.dtype} {array.shape}")
+        raise ShapeError(f"{path}: expected a numeric (K, T, 3) array of x, y, heading or (K, 3) goal points, "
+                         f"got {array.dtype} {array.shape}")
     k, t, _ = array.shape
     return _from_rows(path, ((s, array[s:s + CHUNK_ROWS]) for s in range(0, k, CHUNK_ROWS)), k, t, hz)
 

@@ -89,7 +89,7 @@ def read_vocabulary(dataset: Dataset, size: int) -> VocabularyEntries:
 
 
 def read_source_poses(dataset: Dataset, size: int) -> tuple[np.ndarray, int]:
-    """The vocabulary's source poses (K, 4·hz, 3) in entry order, and hz (what a GTRS export writes back)."""
+    """The vocabulary's source poses (K, 4·hz, 3) in entry order, and hz (goal points, hz 0: (K, 1, 3))."""
     table = dataset.read("vocabulary", columns=["entry_id", "source_hz", "source_poses"], filter=ds.field("size") == size)
     if table.num_rows == 0:
         raise NoDataError(f"{dataset.root}: vocabulary of size {size} is empty")
@@ -98,7 +98,8 @@ def read_source_poses(dataset: Dataset, size: int) -> tuple[np.ndarray, int]:
     if len(rates) != 1:
         raise SchemaError(f"{dataset.root}: vocabulary of size {size} mixes source rates {sorted(rates)}")
     hz = rates.pop()
-    return list_array_to_numpy(table.column("source_poses"), (4 * hz, 3), "vocabulary.source_poses"), hz
+    rows = 4 * hz if hz else 1
+    return list_array_to_numpy(table.column("source_poses"), (rows, 3), "vocabulary.source_poses"), hz
 
 
 # -- PCA basis ----------------------------------------------------------------------------------

@@ -12,8 +12,10 @@ def _add_score_vocabulary(sub):
                description="PDM sub-scores of every vocabulary entry in every scene → table vocabulary_scores (one row per "
                            "scene, (K,) lists),\npartition setting=<metric>-<progress mode>-hf_<on|off>-ec_<option>-k<K>; "
                            "settings coexist, each shard (log × setting) is resumable.\n"
-                           "GTRS / ZTRS / Hydra-MDP labels: --metric epdms --progress-mode gen_gt; WoTE: --metric pdms "
-                           "--progress-mode pool.")
+                           "GTRS / ZTRS / Hydra-MDP labels: --metric epdms --progress-mode gen_gt --rule ztrs; WoTE: --metric "
+                           "pdms --progress-mode pool --rule wote; GoalFlow: --metric pdms (goal DAC).\n"
+                           "A 10 Hz vocabulary (K x 40 x 3) is scored from its own 40 poses; goal points (K x 3) get goal_dac "
+                           "only.")
     dataset_arg(p)
     metric_arg(p, "epdms")
     p.add_argument("--progress-mode", choices=("official", "gen_gt", "pool"), default="official",
@@ -27,6 +29,10 @@ def _add_score_vocabulary(sub):
     p.add_argument("--ec", choices=("none", "same-entry", "expert"), default="none",
                    help="epdms extended comfort against: none = NaN, EPDMS over 14 (the GTRS/ZTRS pdm_score); same-entry = "
                         "the same entry in the preceding scene; expert = the preceding scene's expert future")
+    p.add_argument("--rule", choices=("navsim", "ztrs", "wote"), default="navsim",
+                   help="how sub-scores become the stored score: navsim = the official evaluation (filter, then aggregate); "
+                        "ztrs = ZTRS pdm_score_full_v2 (score from before the filter, ones where the human's own score is 0); "
+                        "wote = WoTE's NAVSIM v1.0 scorer (DDC multiplicative, / 12; needs --metric pdms --progress-mode pool)")
     p.add_argument("--scenes-per-file", type=int, default=64, help="scenes per part file (bounds a worker's memory)")
     p.set_defaults(func=_score_vocabulary)
 
@@ -35,7 +41,8 @@ def _score_vocabulary(args) -> int:
     from pipelines.score_vocabulary import ScoreVocabularyConfig, run
 
     summary = run(ScoreVocabularyConfig(args.dataset, args.metric, args.progress_mode, args.vocabulary_size,
-                                        args.human_filter == "on", args.ec, args.workers, args.backend, args.scenes_per_file))
+                                        args.human_filter == "on", args.ec, args.rule, args.workers, args.backend,
+                                        args.scenes_per_file))
     print(summary.render())
     return summary.exit_code
 

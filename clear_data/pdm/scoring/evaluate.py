@@ -24,6 +24,7 @@ from clear_data.pdm.scoring.batch import MetricResult, ScoringContext, Simulated
 from clear_data.pdm.scoring.metrics.extended_comfort import extended_comfort
 from clear_data.pdm.scoring.metrics.history_comfort import history_states
 from clear_data.pdm.scoring.metrics.progress import ego_progress
+from clear_data.pdm.config import CANDIDATE_SAMPLING, Sampling
 from clear_data.pdm.simulation.simulator import simulate_batches
 from clear_data.pdm.simulation.trajectory import candidate_poses, sample_poses, sample_times_us
 
@@ -118,8 +119,13 @@ def reference_poses(cache: MetricCache, version: MetricVersion) -> np.ndarray:
 
 
 def score_candidates(version: MetricVersion, cache: MetricCache, poses: np.ndarray, *, human_filter: bool = True,
-                     previous: PreviousFrame | None = None, context: ScoringContext | None = None) -> CandidateScores:
-    """Scores of candidates (N, 8, 3) given in the ego rear-axle frame at t = 0.5 … 4 s.
+                     previous: PreviousFrame | None = None, context: ScoringContext | None = None,
+                     candidate_sampling: Sampling = CANDIDATE_SAMPLING) -> CandidateScores:
+    """Scores of candidates (N, P, 3) given in the ego rear-axle frame at ``candidate_sampling``'s instants.
+
+    The default is NAVSIM's ``Trajectory`` sampling, 8 poses at t = 0.5 … 4 s; ``Sampling(40, 0.1)``
+    scores a 10 Hz trajectory from its own 40 poses (``Trajectory(poses, TrajectorySampling(
+    time_horizon=4, interval_length=0.1))``, as the GTRS/ZTRS label generator builds it).
 
     ``human_filter``: v2's penalty filter (official default on; it never runs on synthetic scenes).
     ``previous``: v2, the preceding adjacent scene's candidate states, for EC. ``context``: reuse a
@@ -128,8 +134,8 @@ def score_candidates(version: MetricVersion, cache: MetricCache, poses: np.ndarr
     context = context if context is not None else scoring_context(cache)
     sampling, scorer = version.config.proposal_sampling, version.config.scorer
     # one time loop; the reference (and human) is simulated as its own batch, so its floats depend on the cache only
-    fixed, candidates = simulate_batches([reference_poses(cache, version), candidate_poses(poses, cache.ego, sampling)],
-                                         cache.ego, sampling)
+    fixed, candidates = simulate_batches([reference_poses(cache, version),
+                                          candidate_poses(poses, cache.ego, sampling, candidate_sampling)], cache.ego, sampling)
     use_filter = (human_filter and version.human_filter and cache.scene_type == ORIGINAL
                   and cache.human_poses is not None)
     first = 2 if use_filter else 1  # rows: PDM-Closed, [human,] candidates
