@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from clear_data.errors import ConfigError, NoDataError
-from clear_data.evaluation.navsim_pickle import FORMS, SubmissionMeta, write_navsim_submission
+from clear_data.evaluation.navsim_pickle import FORMS, LAYOUTS, SubmissionMeta, write_navsim_submission
 from clear_data.evaluation.results import TokenScores, token_scores
 from clear_data.evaluation.submission import Submission, check_known, read_submission
 from clear_data.pdm.versions import metric_version
@@ -45,6 +45,7 @@ class EvaluateConfig:
     export_form: str = "navsim"  # navsim: Trajectory objects; plain: dicts (loads without navsim)
     export_only: bool = False  # write the export, score nothing
     meta: SubmissionMeta = field(default_factory=SubmissionMeta)
+    export_format: str = "navsim-v1"  # navsim-v1: {…, predictions}; navsim-v2: {…, first/second_stage_predictions}
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -53,6 +54,8 @@ class EvaluateConfig:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         if self.export_form not in FORMS:
             raise ConfigError(f"--export-form must be one of {FORMS}, got {self.export_form!r}")
+        if self.export_format not in LAYOUTS:
+            raise ConfigError(f"--format must be one of {LAYOUTS}, got {self.export_format!r}")
         if self.export_only and self.export_submission is None:
             raise ConfigError("--export-only needs --export-submission PATH")
 
@@ -93,7 +96,8 @@ class EvaluateSummary:
         if n < self.dataset_scenes:
             lines.append(f"  {self.dataset_scenes - n} of the dataset's {self.dataset_scenes} scenes are not in the submission")
         if "export" in self.files:
-            lines.append(f"  NAVSIM submission pickle ({c.export_form} form, {n} tokens) → {self.files['export']}")
+            lines.append(f"  NAVSIM submission pickle ({c.export_format}, {c.export_form} form, {n} tokens) → "
+                         f"{self.files['export']}")
             if c.meta.missing:
                 lines.append(f"  note: the leaderboard requires {', '.join(c.meta.missing)} (--team-name, --authors, …)")
         return "\n".join(lines)
@@ -146,6 +150,6 @@ def run(config: EvaluateConfig) -> EvaluateSummary:
         write_json(out / f"{version.name}_summary.json", summary_record(config, scores, len(known), paths))
         files = dict(paths, summary=out / f"{version.name}_summary.json")
     if config.export_submission is not None:
-        write_navsim_submission(config.export_submission, submission, config.meta, config.export_form)
+        write_navsim_submission(config.export_submission, submission, config.meta, config.export_form, config.export_format)
         files["export"] = Path(config.export_submission)
     return EvaluateSummary(config, submission, len(known), scores, files, time.perf_counter() - start)

@@ -44,6 +44,7 @@ class QaJobConfig:
     facts: QaConfig = field(default_factory=QaConfig)
     progress: bool = True
     logs: frozenset[str] | None = None  # only these log shards (None = all)
+    list_unmatched: bool = False  # imports: unmatched records as failures rows too (else counted only)
 
     def __post_init__(self) -> None:
         if self.workers < 1:
@@ -89,6 +90,7 @@ class ImportReport:
     rows: int = 0
     scenes: int = 0
     errors: tuple[str, ...] = ()  # the first failures rows
+    dropped_turns: int = 0
 
 
 @dataclass(frozen=True)
@@ -107,7 +109,8 @@ class QaSummary:
 
     @property
     def exit_code(self) -> int:
-        bad_imports = any(r.unmatched or r.malformed or r.status == "failed" for r in self.reports)
+        bad_imports = any(r.malformed or r.dropped_turns or r.status == "failed" or (r.records and not r.matched)
+                          for r in self.reports)  # unmatched records alone are a subset import, not an error
         return 1 if self.failed or self.failed_scenes or bad_imports else 0
 
     def render(self) -> str:
@@ -123,7 +126,10 @@ class QaSummary:
             if r.status == "failed":
                 continue
             lines.append(f"import {r.file}: {r.records} records → {r.rows} rows for {r.scenes} scenes; "
-                         f"{r.unmatched} unmatched, {r.malformed} malformed (table failures, stage {IMPORT_STAGE.name})")
+                         f"{r.unmatched} records of scenes not in the dataset, {r.malformed} malformed, "
+                         f"{r.dropped_turns} turns dropped (table failures, stage {IMPORT_STAGE.name})")
+            if r.records and not r.matched:
+                lines.append(f"  no record of {r.file} matched a scene of the dataset")
             lines += [f"  {e}" for e in r.errors]
         return "\n".join(lines)
 
@@ -140,17 +146,18 @@ def qa_log(shard: str, root: Path, split: str, templates: Templates, facts: QaCo
     return ShardResult(shard, "done", rows={TABLE: len(rows), "failures": len(failures)}, extra={"scenes": scenes})
 
 
-def qa_import(shard: str, root: Path, path: Path, facts: QaConfig, inputs: dict, progress) -> ShardResult:
+def qa_import(shard: str, root: Path, path: Path, facts: QaConfig, inputs: dict, progress,
+              list_unmatched: bool = False) -> ShardResult:
     """One imported file: its rows (per split) and failures, committed with its marker."""
     dataset = Dataset(root)
-    result = import_qa_rows(dataset, path, shard, facts, progress)
+    result = import_qa_rows(dataset, path, shard, facts, progress, list_unmatched)
     writer = dataset.begin(IMPORT_STAGE.name, shard)
     for split in sorted(result.rows):
         writer.write(TABLE, qa_table(result.rows[split]), {"split": split})
     writer.write("failures", failures_table(shard, result.failures), {"stage": IMPORT_STAGE.name})
     rows = sum(len(v) for v in result.rows.values())
     extra = {"file": str(path), "records": result.records, "matched": result.matched, "unmatched": result.unmatched,
-             "malformed": result.malformed, "rows": rows, "scenes": result.scenes}
+             "malformed": result.malformed, "rows": rows, "scenes": result.scenes, "dropped_turns": result.dropped_turns}
     writer.commit(inputs, extra)
     return ShardResult(shard, "done", rows={TABLE: rows, "failures": len(result.failures)}, extra=extra)
 
@@ -159,8 +166,8 @@ def _log_dispatch(shard, root, logs, templates, facts, seed, inputs, progress):
     return qa_log(shard, root, logs[shard][0], templates, facts, seed, inputs[shard], progress)
 
 
-def _import_dispatch(shard, root, paths, facts, inputs, progress):
-    return qa_import(shard, root, paths[shard], facts, inputs[shard], progress)
+def _import_dispatch(shard, root, paths, facts, inputs, list_unmatched, progress):
+    return qa_import(shard, root, paths[shard], facts, inputs[shard], progress, list_unmatched)
 
 
 def _settings(facts: QaConfig, **more) -> str:
@@ -196,7 +203,7 @@ def _report(dataset: Dataset, shard: str, path: Path, result: ShardResult | None
     errors = failures.column("error").to_pylist()
     shown = tuple(errors[:5]) + ((f"… and {len(errors) - 5} more",) if len(errors) > 5 else ())
     return ImportReport(path.name, result.status if result else "skipped", e["records"], e["matched"], e["unmatched"],
-                        e["malformed"], e["rows"], e["scenes"], shown)
+                        e["malformed"], e["rows"], e["scenes"], shown, e.get("dropped_turns", 0))
 
 
 def run(config: QaJobConfig) -> QaSummary:
@@ -229,9 +236,10 @@ def run(config: QaJobConfig) -> QaSummary:
             return out
 
         import_inputs, import_blocked = plan_inputs(list(paths), lambda s: {
-            "file": sha256_file(paths[s]), **every(), "config": _settings(config.facts), "code": __version__})
+            "file": sha256_file(paths[s]), **every(), "config": _settings(config.facts, list_unmatched=config.list_unmatched),
+            "code": __version__})
         imports = run_shards(IMPORT_STAGE.name, _import_dispatch, list(paths), dataset.root, paths, config.facts,
-                             import_inputs, workers=min(config.workers, len(paths)), unit="record",
+                             import_inputs, config.list_unmatched, workers=min(config.workers, len(paths)), unit="record",
                              progress=config.progress, blocked=import_blocked,
                              complete=lambda s: dataset.is_current(IMPORT_STAGE.name, s, import_inputs[s]))
         by_shard = {r.shard: r for r in imports.results}

@@ -306,3 +306,28 @@ def test_reads_a_pickle_navsim_itself_wrote(world_dataset, expert, tmp_path, mon
     for i in order:
         assert np.array_equal(got[submission.scene_token[i]], submission.poses[i].astype(np.float32).astype(np.float64))
     assert _evaluate(world_dataset.root, path, tmp_path / "out") == 0
+
+
+def test_export_navsim_v2_is_what_the_v2_reader_reads(world_dataset, expert, tmp_path, monkeypatch):
+    """``--format navsim-v2``: run_pdm_score_from_submission.py (v2) reads ``submission_data["first_stage_predictions"]``
+    and ``["second_stage_predictions"]``, asserts one entry each and takes ``[0]``; a v1 file fails it with KeyError."""
+    submission, src = expert
+    v1, v2 = tmp_path / "v1.pkl", tmp_path / "v2.pkl"
+    assert cli(["evaluate", "--dataset", str(world_dataset.root), "--submission", str(src), "--export-only",
+                "--export-submission", str(v2), "--format", "navsim-v2", "--team-name", "CLEAR"]) == 0
+    assert cli(["evaluate", "--dataset", str(world_dataset.root), "--submission", str(src), "--export-only",
+                "--export-submission", str(v1)]) == 0
+    Trajectory, TrajectorySampling = _fake_navsim(monkeypatch)
+    data = pickle.loads(v2.read_bytes())
+    assert list(data) == ["team_name", "authors", "email", "institution", "country / region", "first_stage_predictions",
+                          "second_stage_predictions"]
+    first, second = data["first_stage_predictions"], data["second_stage_predictions"]
+    assert len(first) == 1 and len(second) == 1 and second[0] == {}  # no synthetic stage-two scenes in this dataset
+    assert set(first[0]) == set(submission.scene_token.astype(str)) and data["team_name"] == "CLEAR"
+    trajectory = first[0][str(submission.scene_token[0])]
+    assert isinstance(trajectory, Trajectory) and trajectory.trajectory_sampling == TrajectorySampling(8, 4.0, 0.5)
+    assert np.array_equal(trajectory.poses, submission.poses[0])
+    with pytest.raises(KeyError, match="first_stage_predictions"):
+        pickle.loads(v1.read_bytes())["first_stage_predictions"]
+    back, _ = read_navsim_pickle(v2)  # and it reads back as a submission
+    assert sorted(back.scene_token.tolist()) == sorted(submission.scene_token.tolist())

@@ -240,9 +240,13 @@ def test_reruns_and_seeds(qa_dataset, tmp_path):
 
 def _recogdrive_file(path, dataset: Dataset) -> dict[str, int]:
     """A hand-written ReCogDrive JSONL: matched by token, by image path and by string id, one unmatched
-    id, four malformed lines, a blank line. Returns what each line should become."""
-    scenes = dataset.read("scenes", columns=["scene_token", "log_name"]).to_pylist()
+    id, four malformed lines, a blank line; a ``cam_type='cont'`` record (the four history frames' front
+    images, oldest first) and a record with one null answer. Returns what each line should become."""
+    scenes = dataset.read("scenes", columns=["scene_token", "log_name", "frame_tokens", "num_history_frames"]).to_pylist()
     t0, t1, t2 = (r["scene_token"] for r in scenes[:3])
+    later = next(r for r in scenes if r["frame_tokens"][0] in {s["scene_token"] for s in scenes})  # its frame −3 is a scene
+    cont = [f"/data/sensor_blobs/trainval/{later['log_name']}/CAM_F0/{f}.jpg"
+            for f in later["frame_tokens"][:later["num_history_frames"]]]
     log1 = scenes[1]["log_name"]
     conv = lambda *turns: [{"from": f, "value": v} for f, v in turns]  # noqa: E731
     lines = [
@@ -258,9 +262,12 @@ def _recogdrive_file(path, dataset: Dataset) -> dict[str, int]:
         json.dumps({"id": 6, "conversations": conv(("gpt", "A"), ("human", "Q"))}),
         json.dumps({"id": 7, "image": []}),
         json.dumps({"id": 8, "conversations": conv(("human", "Q"), ("gpt", "A"), ("human", "dangling"))}),
+        json.dumps({"id": 9, "image": cont, "conversations": conv(("human", "<image>" * 4 + "Plan?"), ("gpt", "Left."))}),
+        json.dumps({"id": 10, "token": t0, "conversations": conv(("human", "Q1"), ("gpt", None), ("human", "Q2"),
+                                                                    ("gpt", "A2"))}),
     ]
     path.write_text("\n".join(lines) + "\n")
-    return {"rows": 4, "unmatched": 1, "malformed": 4, "lines": 8}
+    return {"rows": 6, "unmatched": 1, "malformed": 4, "dropped": 1, "lines": 10, "cont": later["scene_token"]}
 
 
 def test_recogdrive_import_lands_whole(qa_dataset, tmp_path):
@@ -271,30 +278,55 @@ def test_recogdrive_import_lands_whole(qa_dataset, tmp_path):
     dataset = Dataset(root)
     path = tmp_path / "recogdrive_qa.jsonl"
     expected = _recogdrive_file(path, dataset)
-    assert main(["qa", "--dataset", str(root), "--import", str(path)]) == 1  # unmatched + malformed → 1
+    assert main(["qa", "--dataset", str(root), "--import", str(path), "--list-unmatched"]) == 1  # malformed → 1
     rows = [r for r in dataset.read("qa").to_pylist() if r["source"] == "recogdrive"]
     assert len(rows) == expected["rows"]
+    assert next(r for r in rows if r["import_line"] == 10)["scene_token"] == expected["cont"]  # the last image's frame
+    assert [(r["question"], r["answer"]) for r in rows if r["import_line"] == 11] == [("Q2", "A2")]  # the null turn alone
     first = next(r for r in rows if r["import_line"] == 1)
     assert first["question"] == "<image>\nWhere next?" and first["system"].startswith("You are") and first["qa_type"] == "imported"
     assert first["prompt"] == next(r["prompt"] for r in dataset.read("qa").to_pylist()
                                    if r["scene_token"] == first["scene_token"] and r["source"] == "generated")
-    assert sorted((r["import_line"], r["turn"]) for r in rows) == [(1, 0), (2, 0), (2, 1), (3, 0)]
+    assert sorted((r["import_line"], r["turn"]) for r in rows) == [(1, 0), (2, 0), (2, 1), (3, 0), (10, 0), (11, 0)]
     failures = dataset.read("failures").to_pylist()
     failures = [f for f in failures if f["stage"] == "qa_import"]
     named = sorted(int(f["error"].split(":")[1]) for f in failures)
-    assert named == [4, 5, 7, 8, 9] and all(f["error"].startswith(f"{path.name}:") for f in failures)
+    assert named == [4, 5, 7, 8, 9, 11] and all(f["error"].startswith(f"{path.name}:") for f in failures)
     kinds = Counter(f["error_type"] for f in failures)
-    assert kinds == {"UnmatchedRecord": expected["unmatched"], "MalformedRecord": expected["malformed"]}
+    assert kinds == {"UnmatchedRecord": expected["unmatched"], "MalformedRecord": expected["malformed"] + expected["dropped"]}
     assert "record id '17'" in next(f["error"] for f in failures if f["error_type"] == "UnmatchedRecord")
-    # every non-blank line is accounted for: rows of its record, or one failures row
-    assert len({r["import_line"] for r in rows}) + len(failures) == expected["lines"]
+    assert "conversations[1]" in next(f["error"] for f in failures if f["error"].startswith(f"{path.name}:11:"))
+    # every non-blank line is accounted for: rows of its record, or one failures row (line 11: both)
+    assert len({r["import_line"] for r in rows}) + len(failures) - expected["dropped"] == expected["lines"]
+    summary = run(QaJobConfig(root, imports=(path,), progress=False))  # without --list-unmatched: a new setting
+    assert summary.imports.count("done") == 1
+    assert "1 records of scenes not in the dataset, 4 malformed, 1 turns dropped" in summary.render()
+    assert not [f for f in dataset.read("failures").to_pylist() if f["error_type"] == "UnmatchedRecord"]
     summary = run(QaJobConfig(root, imports=(path,), progress=False))
-    assert summary.imports.count("skipped") == 1 and "1 unmatched, 4 malformed" in summary.render()
+    assert summary.imports.count("skipped") == 1
     path.write_text(path.read_text().replace('"Go."', '"Go on."'))
     summary = run(QaJobConfig(root, imports=(path,), progress=False))
     assert summary.imports.count("done") == 1
     assert "Go on." in [r["answer"] for r in dataset.read("qa").to_pylist() if r["source"] == "recogdrive"]
     assert len([r for r in dataset.read("qa").to_pylist() if r["source"] == "recogdrive"]) == expected["rows"]
+
+
+def test_recogdrive_subset_import_counts_unmatched_and_exits_0(qa_dataset, tmp_path):
+    """Importing a file of the whole split into a smaller dataset: the records of other scenes are counted, exit 0."""
+    from pipelines.cli import main
+
+    root = tmp_path / "sub"
+    shutil.copytree(qa_dataset.root, root)
+    token = Dataset(root).read("scenes", columns=["scene_token"]).column("scene_token")[0].as_py()
+    conv = [{"from": "human", "value": "Q"}, {"from": "gpt", "value": "A"}]
+    a, b = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
+    a.write_text("".join(json.dumps({"id": i, "token": t, "conversations": conv}) + "\n"
+                         for i, t in enumerate([token] + [f"navtrain-{i}" for i in range(50)])))
+    b.write_text(json.dumps({"id": 0, "token": token, "conversations": conv}) + "\n")
+    assert main(["qa", "--dataset", str(root), "--import", str(a), str(b)]) == 0  # one flag, two files
+    summary = run(QaJobConfig(root, imports=(a, b), progress=False))
+    assert "a.jsonl: 51 records → 1 rows for 1 scenes; 50 records of scenes not in the dataset" in summary.render()
+    assert summary.exit_code == 0
 
 
 def test_recogdrive_json_array_names_lines(tmp_path):

@@ -31,10 +31,15 @@ that NAVSIM's NumPy 1.23 loads it, where ``pickle.dump`` on Python ≥ 3.8 write
 frames and a memo; every Trajectory gets its own TrajectorySampling (NAVSIM's default instance
 is shared, so its pickle references one object); poses are float64 (NAVSIM annotates float32 but
 casts to float64 before scoring, so float64 keeps the scores of the poses we scored); tokens are
-in sorted order (NAVSIM's follow its scene loader; it is a dict either way). The v2 two-stage
-format (``first_stage_predictions`` / ``second_stage_predictions``, navhard, the 2025
-leaderboard) is read (first stage only) but not written: its stage-two tokens are synthetic
-scenes this dataset does not hold.
+in sorted order (NAVSIM's follow its scene loader; it is a dict either way).
+
+``layout="navsim-v2"`` writes NAVSIM v2's two-stage dict instead (v2.x
+``run_create_submission_pickle.py``; navhard, the 2025 leaderboard): the same team fields, then
+``"first_stage_predictions": [{token: Trajectory}]`` and ``"second_stage_predictions": [{…}]``,
+which ``run_pdm_score_from_submission.py`` reads as ``submission_data[...][0]``. Stage two holds
+the trajectories of the pseudo-simulation's synthetic scenes (``reactive_tokens_stage_two``); a
+submission of this dataset's scenes holds none of those, so its second stage is ``[{}]``. Both
+layouts read back here (stage one only).
 """
 
 from __future__ import annotations
@@ -53,6 +58,7 @@ from clear_data.labels.pickles import PROTO3, STOP, encode
 from clear_data.tables.files import atomic_write_bytes
 
 FORMS = ("navsim", "plain")
+LAYOUTS = ("navsim-v1", "navsim-v2")  # v1.1 "predictions"; v2 "first_stage_predictions" / "second_stage_predictions"
 TRAJECTORY = ("navsim.common.dataclasses", "Trajectory")
 SAMPLING = ("nuplan.planning.simulation.trajectory.trajectory_sampling", "TrajectorySampling")
 SAMPLING_FIELDS = {"num_poses": NUM_POSES, "time_horizon": HORIZON_S, "interval_length": INTERVAL_S}
@@ -95,22 +101,29 @@ def _trajectory(poses: np.ndarray, form: str) -> bytes:
     return _instance(TRAJECTORY, [("poses", encode(poses)), ("trajectory_sampling", sampling)])
 
 
-def navsim_submission_bytes(submission: Submission, meta: SubmissionMeta, form: str = "navsim") -> bytes:
-    """The leaderboard pickle of ``submission`` (tokens in sorted order)."""
+def navsim_submission_bytes(submission: Submission, meta: SubmissionMeta, form: str = "navsim",
+                            layout: str = "navsim-v1") -> bytes:
+    """The leaderboard pickle of ``submission`` (tokens in sorted order) in ``layout``."""
     if form not in FORMS:
         raise ValueError(f"form must be one of {FORMS}, got {form!r}")
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     out = [PROTO3, b"}"]
     for key, value in meta.fields().items():
         out += [encode(key), encode(value), b"s"]
-    out += [encode("predictions"), b"]", b"}"]
+    out += [encode("predictions" if layout == "navsim-v1" else "first_stage_predictions"), b"]", b"}"]
     for i in np.argsort(submission.scene_token.astype(str), kind="stable"):
         out += [encode(str(submission.scene_token[i])), _trajectory(submission.poses[i], form), b"s"]
-    out += [b"a", b"s", STOP]  # the dict into the list, the list under "predictions"
+    out += [b"a", b"s"]  # the dict into the list, the list under its key
+    if layout == "navsim-v2":
+        out += [encode("second_stage_predictions"), b"]", b"}", b"a", b"s"]  # [{}]: no synthetic scenes
+    out.append(STOP)
     return b"".join(out)
 
 
-def write_navsim_submission(path: Path, submission: Submission, meta: SubmissionMeta, form: str = "navsim") -> None:
-    atomic_write_bytes(Path(path), navsim_submission_bytes(submission, meta, form))
+def write_navsim_submission(path: Path, submission: Submission, meta: SubmissionMeta, form: str = "navsim",
+                            layout: str = "navsim-v1") -> None:
+    atomic_write_bytes(Path(path), navsim_submission_bytes(submission, meta, form, layout))
 
 
 # -- reading -------------------------------------------------------------------------------------

@@ -8,7 +8,7 @@ prompt for a model that is slow per token (:class:`PromptView`).
 """
 
 from clear_data.qa.config import QaConfig
-from clear_data.qa.context import QaMap, QaMaps, SceneObservation, build_qa_map, camera_index, log_observations, scene_index
+from clear_data.qa.context import QaMap, QaMaps, SceneObservation, build_qa_map, camera_index, log_observations, scene_history, scene_index
 from clear_data.qa.facts import INFLUENTIAL, ROAD_TYPES, SIGNALS, SceneFacts, scene_facts
 from clear_data.qa.generate import QaPair, qa_pair, scene_qa, waypoints_text
 from clear_data.qa.prompt import PROMPT_VERSION, PromptView, scene_prompt, view_prompt
@@ -28,5 +28,5 @@ __all__ = [
     "PromptView", "QA_TYPES", "QaConfig", "QaImportError", "QaMap", "QaMaps", "QaPair", "QaRow", "ROAD_TYPES", "SIGNALS", "STAGE",
     "SceneFacts", "SceneObservation", "TABLE", "Templates", "UnmatchedRecord", "build_qa_map", "camera_index",
     "generated_rows", "imported_rows", "load_templates", "log_observations", "match_record", "parse_answer", "qa_pair",
-    "qa_table", "read_recogdrive", "scene_facts", "scene_index", "scene_prompt", "scene_prompts", "scene_qa", "view_prompt", "waypoints_text",
+    "qa_table", "read_recogdrive", "scene_facts", "scene_history", "scene_index", "scene_prompt", "scene_prompts", "scene_qa", "view_prompt", "waypoints_text",
 ]

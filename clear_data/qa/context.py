@@ -165,17 +165,26 @@ def scene_index(dataset: Dataset) -> dict[str, tuple[str, str]]:
                                             table.column("log_name").to_pylist())}
 
 
-def camera_index(dataset: Dataset, scenes: dict[str, tuple[str, str]]) -> dict[str, list[tuple[str, str]]]:
-    """image file name → [(data_path, scene token)] for every camera entry of a scene's current frame.
+def camera_index(dataset: Dataset) -> dict[str, list[tuple[str, str]]]:
+    """image file name → [(data_path, frame token)] for every camera entry of every frame.
 
-    ReCogDrive's multi-QA files carry no token, only the front image's path; its tail is the
-    entry's ``data_path`` (``<log>/CAM_F0/<name>.jpg``), which names the frame.
+    ReCogDrive's multi-QA files carry no token, only camera paths; a path's tail is the entry's
+    ``data_path`` (``<log>/CAM_F0/<name>.jpg``), which names the frame (history frames included:
+    its ``cont`` records list the four history frames' front images).
     """
     if not dataset.has_table("cameras"):
         return {}
     table = dataset.read("cameras", columns=["frame_token", "data_path"])
     out: dict[str, list[tuple[str, str]]] = {}
     for frame, path in zip(table.column("frame_token").to_pylist(), table.column("data_path").to_pylist()):
-        if path and frame in scenes:
+        if path:
             out.setdefault(path.replace("\\", "/").rsplit("/", 1)[-1], []).append((path.replace("\\", "/"), frame))
     return {k: sorted(v) for k, v in out.items()}
+
+
+def scene_history(dataset: Dataset) -> dict[str, frozenset[str]]:
+    """scene token → the tokens of its history frames (the window's first ``num_history_frames``, current included)."""
+    table = dataset.read("scenes", columns=["scene_token", "frame_tokens", "num_history_frames"])
+    return {t: frozenset(frames[:h]) for t, frames, h in zip(table.column("scene_token").to_pylist(),
+                                                              table.column("frame_tokens").to_pylist(),
+                                                              table.column("num_history_frames").to_pylist())}

@@ -4,18 +4,26 @@ A record is ``{"id", "image", "conversations": [{"from": "human" | "gpt" | "syst
 as ReCogDrive's NAVSIM dataset generators write it (``navsim/planning/script/
 run_generate_dataset*.py``): ``id`` is the running index of the sample, not a token; the
 trajectory files add ``"token"`` (the NAVSIM scene token); the multi-QA pipeline files carry only
-``image``, the front camera path under ``sensor_blobs/<split>/`` (``<log>/CAM_F0/<name>.jpg``).
-A record is matched to a scene by, in order: its ``token``, its ``id`` when that is a string, the
-tail of an ``image`` path equal to a camera ``data_path`` of a scene's current frame.
+``image``, camera paths under ``sensor_blobs/<split>/`` (``<log>/CAM_F0/<name>.jpg``): one front
+image (``single``), the six views of the current frame (``multi_view``), or — ``cam_type='cont'``
+(``run_generate_dataset_pipeline.py``, ``cameras[i].cam_f0`` for i = 0…3) — the front images of the
+scene's four history frames, oldest first. So a record is matched to a scene by, in order: its
+``token``, its ``id`` when that is a string, the frame of its *last* image (the current frame in
+every layout); every other image must be a camera of one of that scene's history frames, else
+the record names no one scene and is unmatched.
 
-Nothing is dropped silently: every line of the file ends up as QA rows (one per human → gpt
-turn, text verbatim, ``<image>`` markers included), as a :class:`MalformedRecord` naming
-``file:line`` and what is wrong, or as an :class:`UnmatchedRecord` naming ``file:line`` and the id.
+Files are read as a stream: a JSONL file line by line (the released ReCogDrive file covers all
+85,109 navtrain samples, 737 MB), a JSON array whole. Nothing is dropped silently: every line of
+the file ends up as QA rows (one per human → gpt turn, text verbatim, ``<image>`` markers
+included), as a :class:`MalformedRecord` naming ``file:line`` and what is wrong, or as an
+:class:`UnmatchedRecord` (counted; listed on request). A turn whose text is not a string (a
+``null`` answer) is dropped alone — the record's other turns are kept — and named with its line.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -48,6 +56,7 @@ class ImportedRecord:
     images: tuple[str, ...]
     system: str | None  # system turns, joined by a blank line
     turns: tuple[tuple[str, str], ...]  # (human, gpt) in conversation order
+    dropped: tuple[str, ...] = ()  # the (human, gpt) pairs left out, each "conversations[i]: why"
 
 
 def parse_record(obj, path: Path, line: int) -> ImportedRecord:
@@ -59,9 +68,10 @@ def parse_record(obj, path: Path, line: int) -> ImportedRecord:
         raise MalformedRecord(path, line, "field 'conversations' must be a non-empty list")
     system, talk = [], []
     for i, turn in enumerate(conv):
-        if not isinstance(turn, dict) or turn.get("from") not in ROLES or not isinstance(turn.get("value"), str):
+        if (not isinstance(turn, dict) or turn.get("from") not in ROLES
+                or (turn["from"] == "system" and not isinstance(turn.get("value"), str))):
             raise MalformedRecord(path, line, f"conversations[{i}] must be {{\"from\": one of {list(ROLES)}, \"value\": a string}}")
-        (system if turn["from"] == "system" else talk).append((i, turn["from"], turn["value"]))
+        (system if turn["from"] == "system" else talk).append((i, turn["from"], turn.get("value")))
     for k, (i, role, _) in enumerate(talk):
         if role != ("human" if k % 2 == 0 else "gpt"):
             raise MalformedRecord(path, line, f"conversations[{i}] is a {role!r} turn where a "
@@ -78,9 +88,18 @@ def parse_record(obj, path: Path, line: int) -> ImportedRecord:
     images = [images] if isinstance(images, str) else images
     if not isinstance(images, list) or not all(isinstance(p, str) for p in images):
         raise MalformedRecord(path, line, "field 'image' must be a string or a list of strings")
+    turns, dropped = [], []
+    for k in range(0, len(talk), 2):
+        bad = next((i for i, _, value in talk[k:k + 2] if not isinstance(value, str)), None)
+        if bad is None:
+            turns.append((talk[k][2], talk[k + 1][2]))
+        else:
+            dropped.append(f"conversations[{bad}]: 'value' must be a string, got {type(dict(conv[bad]).get('value')).__name__}"
+                           f" (turn {k // 2} dropped)")
+    if not turns:
+        raise MalformedRecord(path, line, "no valid turn: " + "; ".join(dropped))
     return ImportedRecord(line, None if record_id is None else str(record_id), token, tuple(images),
-                          "\n\n".join(v for _, _, v in system) or None,
-                          tuple((talk[k][2], talk[k + 1][2]) for k in range(0, len(talk), 2)))
+                          "\n\n".join(v for _, _, v in system) or None, tuple(turns), tuple(dropped))
 
 
 def _decode_array(text: str, path: Path) -> tuple[list[tuple[int, object]], list[MalformedRecord]]:
@@ -112,45 +131,88 @@ def _decode_array(text: str, path: Path) -> tuple[list[tuple[int, object]], list
                                          "the rest of the array was not read")]
 
 
-def read_recogdrive(path: Path) -> tuple[list[ImportedRecord], list[MalformedRecord]]:
-    """Records of a JSONL or JSON-array file, and one error per line that did not parse (blank lines skipped)."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise NoDataError(f"--import {path}: {getattr(exc, 'strerror', None) or exc}") from None
-    if path.suffix != ".jsonl" and text.lstrip().startswith("["):
-        values, bad = _decode_array(text, path)
-    else:
-        values, bad = [], []
-        for n, raw in enumerate(text.splitlines(), 1):
+def _is_array(path: Path) -> bool:
+    """A JSON array (``.json`` starting with ``[``) rather than JSONL: peeks at the first non-blank character."""
+    if path.suffix == ".jsonl":
+        return False
+    with open(path, "rb") as f:
+        while chunk := f.read(4096):
+            stripped = chunk.lstrip()
+            if stripped:
+                return stripped[:1] == b"["
+    return False
+
+
+def _values(path: Path) -> Iterator[tuple[int, object] | MalformedRecord]:
+    """(line, decoded value) of each record, or the error of a line that did not parse, in file order."""
+    if _is_array(path):
+        values, bad = _decode_array(path.read_text(encoding="utf-8"), path)
+        yield from values
+        yield from bad
+        return
+    with open(path, encoding="utf-8") as f:
+        for n, raw in enumerate(f, 1):
             if not raw.strip():
                 continue
             try:
-                values.append((n, json.loads(raw)))
+                yield n, json.loads(raw)
             except json.JSONDecodeError as exc:
-                bad.append(MalformedRecord(path, n, f"not valid JSON ({exc.msg} at column {exc.colno})"))
-    records = []
-    for line, value in values:
-        try:
-            records.append(parse_record(value, path, line))
-        except MalformedRecord as exc:
-            bad.append(exc)
+                yield MalformedRecord(path, n, f"not valid JSON ({exc.msg} at column {exc.colno})")
+
+
+def iter_recogdrive(path: Path) -> Iterator[ImportedRecord | MalformedRecord]:
+    """Records of a JSONL (streamed line by line) or JSON-array file, each line's error in its place."""
+    path = Path(path)
+    try:
+        for item in _values(path):
+            if isinstance(item, MalformedRecord):
+                yield item
+                continue
+            try:
+                yield parse_record(item[1], path, item[0])
+            except MalformedRecord as exc:
+                yield exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise NoDataError(f"--import {path}: {getattr(exc, 'strerror', None) or exc}") from None
+
+
+def read_recogdrive(path: Path) -> tuple[list[ImportedRecord], list[MalformedRecord]]:
+    """Records of a JSONL or JSON-array file, and one error per line that did not parse (blank lines skipped)."""
+    records, bad = [], []
+    for item in iter_recogdrive(path):
+        (bad if isinstance(item, MalformedRecord) else records).append(item)
     return records, sorted(bad, key=lambda e: e.line)
 
 
-def match_record(record: ImportedRecord, scenes, cameras: dict[str, list[tuple[str, str]]]) -> str | None:
-    """The scene token a record belongs to (see the module docstring), or None."""
+def image_frame(image: str, cameras: dict[str, list[tuple[str, str]]]) -> str | None:
+    """The frame token whose camera ``data_path`` is the tail of ``image``, or None."""
+    image = image.replace("\\", "/")
+    for data_path, frame in cameras.get(image.rsplit("/", 1)[-1], ()):
+        if image == data_path or image.endswith("/" + data_path):
+            return frame
+    return None
+
+
+def match_record(record: ImportedRecord, scenes, cameras: dict[str, list[tuple[str, str]]],
+                 history: dict[str, frozenset[str]] | None = None) -> str | None:
+    """The scene token a record belongs to (see the module docstring), or None.
+
+    ``cameras``: image file name → [(data_path, frame token)] of every frame; ``history``: scene
+    token → the tokens of its history frames (offsets −3 … 0), which every other image must name.
+    """
     if record.token is not None and record.token in scenes:
         return record.token
     if record.record_id is not None and record.record_id in scenes:
         return record.record_id
-    for image in record.images:
-        image = image.replace("\\", "/")
-        for data_path, frame in cameras.get(image.rsplit("/", 1)[-1], ()):
-            if image == data_path or image.endswith("/" + data_path):
-                return frame
-    return None
+    if not record.images:
+        return None
+    scene = image_frame(record.images[-1], cameras)  # the current frame in every generator layout
+    if scene is None or scene not in scenes:
+        return None
+    frames = (history or {}).get(scene, frozenset([scene]))
+    if any(image_frame(image, cameras) not in frames for image in record.images[:-1]):
+        return None
+    return scene
 
 
 def unmatched(record: ImportedRecord, path: Path) -> UnmatchedRecord:

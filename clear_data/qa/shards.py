@@ -13,11 +13,11 @@ from pathlib import Path
 from clear_data.errors import ClearDataError
 from clear_data.jobs.failures import SceneFailure
 from clear_data.qa.config import QaConfig
-from clear_data.qa.context import QaMaps, camera_index, log_observations, scene_index
+from clear_data.qa.context import QaMaps, camera_index, log_observations, scene_history, scene_index
 from clear_data.qa.facts import scene_facts
 from clear_data.qa.generate import scene_qa
 from clear_data.qa.prompt import scene_prompt
-from clear_data.qa.recogdrive import ImportedRecord, QaImportError, match_record, read_recogdrive, unmatched
+from clear_data.qa.recogdrive import ImportedRecord, MalformedRecord, QaImportError, iter_recogdrive, match_record, unmatched
 from clear_data.qa.table import QaRow, generated_rows, imported_rows
 from clear_data.qa.templates import Templates
 from clear_data.tables import Dataset
@@ -43,31 +43,44 @@ def log_qa_rows(dataset: Dataset, split: str, log: str, templates: Templates, co
 @dataclass(frozen=True)
 class ImportResult:
     rows: dict[str, list[QaRow]]  # split → rows in file order
-    failures: list[SceneFailure]  # malformed lines, unmatched records, scenes without a prompt (line order)
+    failures: list[SceneFailure]  # malformed lines, dropped turns, scenes without a prompt[, unmatched] (line order)
     records: int  # records that parsed
     matched: int  # … and matched a scene
-    unmatched: int
+    unmatched: int  # … and matched none (rows of failures only with list_unmatched)
     malformed: int
     scenes: int  # distinct scenes with rows
+    dropped_turns: int = 0  # turns left out of matched records (a null answer), each a failures row
 
 
 def import_qa_rows(dataset: Dataset, path: Path, shard: str, config: QaConfig,
-                   progress: Callable[[int], None] = lambda n: None) -> ImportResult:
-    """Rows of one ReCogDrive file matched to the dataset's scenes, each with its scene's prompt."""
+                   progress: Callable[[int], None] = lambda n: None, list_unmatched: bool = False) -> ImportResult:
+    """Rows of one ReCogDrive file matched to the dataset's scenes, each with its scene's prompt.
+
+    The file is streamed; only the matched records are kept. Records of scenes the dataset does
+    not hold (a subset of navtrain) are counted, and listed as failures rows with ``list_unmatched``.
+    """
     path = Path(path)
-    records, bad = read_recogdrive(path)
     scenes = scene_index(dataset)
-    cameras = camera_index(dataset, scenes)
+    cameras, history = camera_index(dataset), scene_history(dataset)
     matched: list[tuple[ImportedRecord, str]] = []
-    errors: list[tuple[int, SceneFailure]] = [(e.line, SceneFailure(None, e)) for e in bad]
-    n_unmatched = 0
-    for record in records:
-        token = match_record(record, scenes, cameras)
+    errors: list[tuple[int, SceneFailure]] = []
+    n_records = n_unmatched = n_bad = n_dropped = 0
+    for record in iter_recogdrive(path):
+        if isinstance(record, MalformedRecord):
+            errors.append((record.line, SceneFailure(None, record)))
+            n_bad += 1
+            continue
+        n_records += 1
+        token = match_record(record, scenes, cameras, history)
         if token is None:
-            errors.append((record.line, SceneFailure(None, unmatched(record, path))))
             n_unmatched += 1
-        else:
-            matched.append((record, token))
+            if list_unmatched:
+                errors.append((record.line, SceneFailure(None, unmatched(record, path))))
+            continue
+        matched.append((record, token))
+        for why in record.dropped:
+            errors.append((record.line, SceneFailure(token, MalformedRecord(path, record.line, why))))
+            n_dropped += 1
     by_log: dict[tuple[str, str], set[str]] = {}
     for _, token in matched:
         by_log.setdefault(scenes[token], set()).add(token)
@@ -92,4 +105,4 @@ def import_qa_rows(dataset: Dataset, path: Path, shard: str, config: QaConfig,
             kept.add(token)
         progress(1)
     failures = [f for _, f in sorted(errors, key=lambda e: e[0])]
-    return ImportResult(rows, failures, len(records), len(matched), n_unmatched, len(bad), len(kept))
+    return ImportResult(rows, failures, n_records, len(matched), n_unmatched, n_bad, len(kept), n_dropped)

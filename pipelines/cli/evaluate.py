@@ -15,7 +15,8 @@ def _add_evaluate(sub):
                            "<metric>_scores.parquet (schemas/scores_<metric>.toml) and <metric>_summary.json (written last).\n"
                            "--submission: a submission table (schemas/submission.toml: scene_token, poses 8 x [x, y, heading],\n"
                            "ego rear-axle frame, t = 0.5 .. 4 s) or a NAVSIM submission pickle.\n"
-                           "--export-submission PATH writes NAVSIM's leaderboard pickle (run_create_submission_pickle.py).")
+                           "--export-submission PATH writes NAVSIM's leaderboard pickle (run_create_submission_pickle.py; --format navsim-v2:\n"
+                           "the v2 two-stage layout).")
     dataset_arg(p)
     p.add_argument("--submission", type=Path, required=True, help="submission table (.parquet) or NAVSIM submission pickle")
     metric_arg(p, "pdms")
@@ -26,6 +27,9 @@ def _add_evaluate(sub):
     p.add_argument("--export-form", choices=("navsim", "plain"), default="navsim",
                    help="navsim: navsim Trajectory objects (what the leaderboard loads; needs navsim to unpickle); plain: "
                         "{poses, trajectory_sampling} dicts (pickle + numpy only)")
+    p.add_argument("--format", dest="export_format", choices=("navsim-v1", "navsim-v2"), default="navsim-v1",
+                   help="the export's layout: navsim-v1 = {team fields, predictions: [{token: Trajectory}]} (v1.1); "
+                        "navsim-v2 = {team fields, first_stage_predictions: [{…}], second_stage_predictions: [{}]} (v2)")
     p.add_argument("--export-only", action="store_true", help="check the submission and write the export; score nothing")
     for name in ("team-name", "authors", "email", "institution", "country"):
         p.add_argument(f"--{name}", default="", help=f"export: the leaderboard's {name.replace('-', '_')} field")
@@ -38,7 +42,7 @@ def _evaluate(args) -> int:
 
     meta = SubmissionMeta(args.team_name, args.authors, args.email, args.institution, args.country)
     summary = run(EvaluateConfig(args.dataset, args.submission, args.metric, args.out, args.workers, args.export_submission,
-                                 args.export_form, args.export_only, meta))
+                                 args.export_form, args.export_only, meta, args.export_format))
     print(summary.render())
     return summary.exit_code
 
