@@ -66,7 +66,8 @@ class ExportSummary:
         where = self.source.describe.get("setting") or f"generator {self.source.describe.get('generator') or '-'}"
         lines = [f"export {r.format}: {r.tokens} tokens × K={r.size} from {self.source.kind} ({where}, {self.source.metric}, "
                  f"EP {self.source.progress_mode}) → {r.out}",
-                 f"  files: {', '.join(r.files)}" + (f" and {r.tokens} {{token}}.gz.npz" if r.format == "goalflow" else "")]
+                 f"  files: {', '.join(r.files)}" + (f" and {r.tokens} dac_label/{{token}}.gz.npz" if r.format == "goalflow"
+                                                     else "")]
         lines += [f"  note: {n}" for n in r.notes]
         if self.unlabelled:
             lines.append(f"  {self.unlabelled} scenes of the dataset have no labels (failed or not scored; see table failures): "
@@ -81,7 +82,7 @@ def _source(config: ExportConfig, dataset: Dataset) -> tuple[LabelSource, Vocabu
         if metric is None:  # goalflow takes either DAC
             metric = "pdms" if _pools_have(dataset, "pdms") else "epdms"
         return pools_source(dataset, metric, config.split, config.generator), None
-    source = vocabulary_source(dataset, config.setting, config.metric or fmt.metric, fmt.prefer, config.split)
+    source = vocabulary_source(dataset, config.setting, config.metric or fmt.metric, fmt.prefer, config.split, fmt.prefer_hz)
     k = source.vocabulary_size
     marker = dataset.marker(VOCABULARY.name, vocabulary_shard(k))
     if marker is None or marker.digest != source.describe["vocabulary"]:

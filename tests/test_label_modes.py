@@ -1,21 +1,27 @@
-"""The progress modes against their formulas on hand-made cases; official mode against the conformance
-sets (set_a, both metrics, EC same-id), gen_gt against the official scorer's own operands."""
+"""The progress modes and label rules against their formulas on hand-made cases; official mode against the
+conformance sets (set_a, both metrics, EC same-id), gen_gt against the official scorer's own operands; 10 Hz
+entries scored from their own 40 poses (and, where an oracle run left its file, against the official scorer)."""
 
 from __future__ import annotations
 
+import os
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
 from clear_data.labels.progress import gen_gt_progress, normalised_progress
-from clear_data.labels.score import score_entries
+from clear_data.labels.rules import apply_rule
+from clear_data.labels.score import entry_sampling, score_entries
 from clear_data.labels.settings import LabelSettings
 from clear_data.pdm.cache.table import caches_from_table
 from clear_data.pdm.scoring.aggregate import ep_v1, ep_v2
-from clear_data.pdm.scoring.evaluate import previous_frame
+from clear_data.pdm.config import CANDIDATE_SAMPLING, Sampling
+from clear_data.pdm.scoring.evaluate import previous_frame, score_candidates
 from clear_data.pdm.versions import EPDMS, PDMS
+from clear_data.errors import ConfigError, ShapeError
 from clear_data.tables import Dataset
 
 
@@ -41,6 +47,120 @@ def test_gen_gt_and_pool_formulas_on_hand_made_cases():
     np.testing.assert_array_equal(normalised_progress("pool", EPDMS, raw, product, 0.0), [1.0, 0.5, 1.0, 0.6, 0.15])
     # official: the version's own rule with the reference
     np.testing.assert_array_equal(normalised_progress("official", EPDMS, raw, product, 15.0), ep_v2(raw, product, 15.0))
+
+
+# -- the label rules on hand-made cases --------------------------------------------------------
+def _v2_values(**overrides) -> dict:
+    """Three entries' unfiltered EPDMS sub-scores (EC absent)."""
+    values = {"nc": np.array([1.0, 0.5, 1.0]), "dac": np.array([1.0, 1.0, 0.0]), "ddc": np.array([1.0, 1.0, 1.0]),
+              "tlc": np.array([1.0, 1.0, 1.0]), "ep": np.zeros(3), "ttc": np.array([1.0, 0.0, 1.0]),
+              "lk": np.array([0.0, 1.0, 1.0]), "hc": np.array([1.0, 1.0, 1.0]), "ec": np.full(3, np.nan)}
+    values.update({k: np.asarray(v, dtype=float) for k, v in overrides.items()})
+    return values
+
+
+def test_ztrs_rule_keeps_the_unfiltered_score_and_writes_ones_where_the_human_scores_0():
+    raw, reference = np.array([20.0, 10.0, 30.0]), 15.0
+    navsim, ztrs = LabelSettings("epdms", "gen_gt"), LabelSettings("epdms", "gen_gt", rule="ztrs")
+    # the human fails LK only: LK set to ones; ZTRS keeps pdm_score from before (LK 0 weighs in), NAVSIM recomputes
+    a, b = apply_rule(navsim, _v2_values(), raw, reference, ("lk",)), apply_rule(ztrs, _v2_values(), raw, reference, ("lk",))
+    np.testing.assert_array_equal(a["lk"], [1.0, 1.0, 1.0]) and np.testing.assert_array_equal(b["lk"], [1.0, 1.0, 1.0])
+    ep = [1.0, 5 / 15, 0.0]  # gen_gt: masked / max(masked, 15); entry 3 fails DAC
+    np.testing.assert_array_equal(b["ep"], ep)
+    np.testing.assert_allclose(a["epdms"], [1.0 * (5 * 1 + 5 * 1 + 2 * 1 + 2 * 1) / 14, 0.5 * (5 * ep[1] + 0 + 2 + 2) / 14, 0.0])
+    np.testing.assert_allclose(b["epdms"], [1.0 * (5 * 1 + 5 * 1 + 2 * 0 + 2 * 1) / 14, 0.5 * (5 * ep[1] + 0 + 2 + 2) / 14, 0.0])
+    assert a["epdms"][0] != b["epdms"][0]
+    # the human fails DAC: its own pdm_score is 0, so ZTRS writes pdm_score = ones(K) (DAC itself set to ones too)
+    c = apply_rule(ztrs, _v2_values(), raw, reference, ("dac",))
+    np.testing.assert_array_equal(c["epdms"], np.ones(3)) and np.testing.assert_array_equal(c["dac"], np.ones(3))
+    np.testing.assert_array_equal(c["ep"], ep)  # EP from the product before the filter (entry 3 still 0)
+    # no human failure: both rules agree bit for bit
+    for rule in (navsim, ztrs):
+        np.testing.assert_array_equal(apply_rule(rule, _v2_values(), raw, reference, ())["epdms"],
+                                      apply_rule(navsim, _v2_values(), raw, reference, ())["epdms"])
+
+
+def test_wote_rule_is_navsim_v1_0_ddc_multiplicative_over_the_pool():
+    wote, v11 = LabelSettings("pdms", "pool", rule="wote"), LabelSettings("pdms", "pool")
+    values = {"nc": np.array([1.0, 1.0, 1.0, 0.5]), "dac": np.ones(4), "ddc": np.array([1.0, 0.5, 0.0, 1.0]),
+              "ep": np.zeros(4), "ttc": np.array([1.0, 1.0, 1.0, 0.0]), "comfort": np.array([1.0, 0.0, 1.0, 1.0])}
+    raw = np.array([10.0, 20.0, 40.0, 16.0])
+    a, b = apply_rule(wote, values, raw, 99.0, ()), apply_rule(v11, values, raw, 99.0, ())
+    # v1.0: M = NC·DAC·DDC masks progress (max_K of raw·M = 10 here); v1.1: M = NC·DAC (max 40)
+    np.testing.assert_array_equal(a["ep"], [1.0, 1.0, 0.0, 0.8])
+    np.testing.assert_array_equal(b["ep"], [0.25, 0.5, 1.0, 0.2])
+    np.testing.assert_array_equal(a["pdms"], np.array([1.0, 0.5, 0.0, 0.5]) * np.array([12.0, 10.0, 12.0, 6.0]) / 12)
+    np.testing.assert_array_equal(a["ddc"], values["ddc"])  # sub-scores stored as measured
+    # below the 5 m threshold: 1, or 0 where M = 0
+    low = apply_rule(wote, values, raw / 10, 99.0, ())
+    np.testing.assert_array_equal(low["ep"], [1.0, 1.0, 0.0, 1.0])
+
+
+def test_rule_settings_are_checked_and_named():
+    assert LabelSettings("epdms", "gen_gt", rule="ztrs").name(8192) == "epdms-gen_gt-hf_on-ec_none-ztrs-k8192"
+    assert LabelSettings("pdms", "pool", rule="wote").name(256) == "pdms-pool-hf_off-ec_none-wote-k256"
+    assert LabelSettings("epdms", "gen_gt").name(8192) == "epdms-gen_gt-hf_on-ec_none-k8192"  # navsim: as before
+    for bad in (dict(metric="pdms", rule="ztrs"), dict(metric="epdms", rule="ztrs", ec="expert"),
+                dict(metric="pdms", rule="wote"), dict(metric="epdms", progress_mode="pool", rule="wote"),
+                dict(metric="epdms", rule="other")):
+        with pytest.raises(ConfigError):
+            LabelSettings(**bad)
+
+
+# -- 10 Hz entries: their own 40 poses ------------------------------------------------------------
+def test_10hz_entries_are_simulated_from_their_own_poses(set_a_cached):
+    """A 40-pose entry goes through Sampling(40, 0.1); its scores differ from its 2 Hz rows where the poses between
+    them do, and equal them where the 40 poses are the 2 Hz ones linearly interpolated."""
+    from clear_data.trajectory.imports import upsample_to_10hz
+
+    assert entry_sampling(np.zeros((2, 40, 3))) == Sampling(40, 0.1) and entry_sampling(np.zeros((2, 8, 3))) == CANDIDATE_SAMPLING
+    with pytest.raises(ShapeError):
+        entry_sampling(np.zeros((2, 20, 3)))
+    caches = caches_of(set_a_cached, EPDMS)
+    token = sorted(caches)[0]
+    t = np.arange(1, 41) * 0.1
+    speed = np.array([4.0, 8.0, 12.0])[:, None]
+    straight = np.zeros((3, 40, 3))
+    straight[..., 0] = speed * t
+    weave = straight.copy()  # 1 m lateral sine between the 2 Hz instants: zero at every t = 0.5 k
+    weave[..., 1] = np.sin(2 * np.pi * t / 0.5)
+    native, _ = score_entries(LabelSettings("epdms"), caches[token], weave)
+    rows, _ = score_entries(LabelSettings("epdms"), caches[token], weave[:, 4::5])
+    assert not np.array_equal(native.values["epdms"], rows.values["epdms"])  # the weave is seen at 10 Hz only
+    direct = score_candidates(EPDMS, caches[token], weave, candidate_sampling=Sampling(40, 0.1))
+    np.testing.assert_array_equal(native.values["epdms"], direct.values["epdms"])
+    # linear 10 Hz poses are the 2 Hz knots' own interpolation: the same simulation up to interpolation rounding
+    linear, _ = score_entries(LabelSettings("epdms"), caches[token], upsample_to_10hz(straight[:, 4::5]))
+    coarse, _ = score_entries(LabelSettings("epdms"), caches[token], straight[:, 4::5])
+    for column in ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc"):
+        np.testing.assert_array_equal(linear.values[column], coarse.values[column], err_msg=column)
+    np.testing.assert_allclose(linear.values["epdms"], coarse.values["epdms"], rtol=0, atol=1e-6)
+
+
+ORACLE = Path(os.environ.get("CLEAR_ORACLE_DIR", Path(__file__).resolve().parents[2] / "oracles" / "out"))
+
+
+@pytest.mark.parametrize("run", ["set_a_10hz", "set_a_gtrs10"])
+def test_10hz_scores_equal_an_official_oracle_run(set_a, set_a_cached, run):
+    """Where an oracle run of the official v1.1 scorer on 40-pose inputs left its files (``CLEAR_ORACLE_DIR``/<run>/:
+    candidates10.parquet, expected10.parquet), every sub-score agrees; skipped otherwise."""
+    folder = ORACLE / run
+    if not (folder / "expected10.parquet").is_file():
+        pytest.skip(f"no oracle output in {folder}")
+    candidates = pq.read_table(folder / "candidates10.parquet").to_pandas()
+    expected = pq.read_table(folder / "expected10.parquet").to_pandas().set_index(["scene_token", "candidate_id"])
+    caches = caches_of(set_a_cached, PDMS)
+    got = {}
+    for token, group in candidates.groupby("scene_token"):
+        scores = score_candidates(PDMS, caches[token], np.stack([np.stack(p) for p in group["poses"]]),
+                                  candidate_sampling=Sampling(40, 0.1))
+        got.update({(token, i): {c: scores.values[c][n] for c in PDMS.columns} for n, i in enumerate(group["candidate_id"])})
+    keys = list(expected.index)
+    for column in ("nc", "dac", "ddc", "ttc", "comfort"):
+        assert _share([got[k][column] for k in keys], expected[column]) == 1.0, column
+    for column in ("ep", "pdms"):  # near-stationary entries: the simulator's 1e-7 m (also at 2 Hz), see the report
+        np.testing.assert_allclose([got[k][column] for k in keys], expected[column], rtol=0, atol=1e-6, err_msg=column)
+        assert _share([got[k][column] for k in keys], expected[column]) >= 0.97, column
 
 
 # -- conformance: official mode is the official evaluation; gen_gt uses the official operands --

@@ -1,5 +1,5 @@
-"""Vocabulary import: the field's files (GTRS 10 Hz, WoTE anchors, plain .npy / .parquet) become the
-size-K vocabulary with 2 Hz poses as scored and the source kept; errors are one line naming the row."""
+"""Vocabulary import: the field's files (GTRS 10 Hz, WoTE anchors, GoalFlow goal points, plain .npy / .parquet)
+become the size-K vocabulary with its 2 Hz poses and the source kept; errors are one line naming the row."""
 
 from __future__ import annotations
 
@@ -47,6 +47,29 @@ def test_gtrs_10hz_file_keeps_rows_4_9_39_and_the_source(tmp_path, capsys):
     first = dataset.files("vocabulary")[0].read_bytes()
     assert cli(["vocabulary", "--dataset", str(root), "--import", str(path), "--hz", "10"]) == 0
     assert "already complete" in capsys.readouterr().out and dataset.files("vocabulary")[0].read_bytes() == first
+
+
+def test_goalflow_goal_points_import_with_rate_0(tmp_path, capsys):
+    """GoalFlow's cluster_points_{K}_.npy, (K, 3): one pose at t = 4 s, kept as the source (hz 0); the stand-in
+    8-pose path ends exactly at the goal."""
+    goals = gtrs_like(50, seed=2)[:, -1].astype(np.float64)  # (K, 3)
+    path = tmp_path / "cluster_points_50_.npy"
+    np.save(path, goals)
+    root = tmp_path / "ds"
+    assert cli(["vocabulary", "--dataset", str(root), "--import", str(path)]) == 0
+    assert "goal points (t = 4 s): goal-DAC labels only" in capsys.readouterr().out
+    dataset = Dataset(root)
+    kept, hz = read_source_poses(dataset, 50)
+    assert hz == 0 and kept.shape == (50, 1, 3) and np.array_equal(kept[:, 0], goals)
+    poses = read_vocabulary(dataset, 50).poses
+    assert poses.shape == (50, 8, 3) and np.array_equal(poses[:, -1], goals)
+    np.testing.assert_allclose(poses[:, 3], goals / 2)  # t = 2 s: halfway along the straight line
+    bad = tmp_path / "bad_3.npy"
+    np.save(bad, np.array([[0.0, 0.0, 0.0], [1.0, np.nan, 0.0], [2.0, 0.0, 0.0]]))
+    assert cli(["vocabulary", "--dataset", str(root), "--import", str(bad)]) == 2
+    assert "bad_3.npy: row 1 has non-finite poses" in capsys.readouterr().err
+    with pytest.raises(ShapeError, match="--hz 10 does not apply"):
+        read_vocabulary_file(path, hz=10)
 
 
 def test_anchors_npy_and_parquet_with_entry_ids(tmp_path):

@@ -23,7 +23,8 @@ at the paths of its default configs under ``--out`` (``LAYOUTS``):
 
 Pools (K = the scene's pool) write the same label files plus ``trajectories_{K}.pkl``: token →
 (K, 8, 3) float32 2 Hz poses, since every scene has its own candidates. Every file is written
-under a temporary name and renamed; the bytes depend only on the labels.
+under a temporary name and renamed; the bytes depend only on the labels. ``export_{format}.json``
+beside them records the source setting, the notes and the files.
 """
 
 from __future__ import annotations
@@ -58,11 +59,12 @@ class ExportFormat:
     shardable: bool  # --shards N applies
     prefer: tuple[str, ...] = ()  # setting parts to prefer when several fit (its own generator's choices)
     rule: str | None = None  # the label rule of its own generator (None: it reads no aggregate)
+    prefer_hz: int | None = None  # the pose rate of its own vocabulary, preferred when several settings fit (0: goal points)
 
 
 FORMATS = {f.name: f for f in (ExportFormat("gtrs", "epdms", "gen_gt", True, ("gen_gt", "hf_on", "ec_none", "ztrs"), "ztrs"),
                                ExportFormat("wote", "pdms", "pool", True, ("pool", "wote"), "wote"),
-                               ExportFormat("goalflow", None, None, False))}
+                               ExportFormat("goalflow", None, None, False, prefer_hz=0))}
 # where each file goes under --out: the consumer's default config paths (relative to the env roots named above)
 LAYOUTS = {"gtrs": {"labels": "traj_pdm_v2/ori/navtrain_{k}{sub}.pkl", "vocabulary": "traj_final/{k}.npy",
                     "trajectories": "traj_pdm_v2/ori/trajectories_{k}.pkl"},
@@ -204,10 +206,11 @@ def export_labels(fmt_name: str, source: LabelSource, out: Path, vocabulary: Voc
         staged.discard()
         raise
     notes = _notes(fmt, source)
-    write_json(Path(out) / "export.json", {"format": fmt.name, **source.describe, "metric": source.metric,
+    record = f"export_{fmt.name}.json"  # one per format: several consumers' files may share an --out root
+    write_json(Path(out) / record, {"format": fmt.name, **source.describe, "metric": source.metric,
                                            "progress_mode": source.progress_mode, "tokens": tokens, "size": size,
                                            "files": list(files), "notes": list(notes), "code_version": __version__})
-    return ExportResult(fmt.name, Path(out), tokens, size, files + ("export.json",), notes)
+    return ExportResult(fmt.name, Path(out), tokens, size, files + (record,), notes)
 
 
 def _write(fmt: ExportFormat, source: LabelSource, staged: _Staged, vocabulary: VocabularyFiles | None, shards: int,

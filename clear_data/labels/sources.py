@@ -41,7 +41,7 @@ class LabelSource:
     metric: str
     progress_mode: str
     files: tuple[tuple[Path, str], ...]  # (part file, split), in path order
-    describe: dict = field(default_factory=dict)  # recorded in the export's export.json
+    describe: dict = field(default_factory=dict)  # recorded in the export's export_{format}.json
     vocabulary_size: int | None = None  # K of a vocabulary source
     rule: str = "navsim"  # the label rule of a vocabulary source (clear_data.labels.rules); pools: navsim
     scored_hz: int = 2  # the entries' pose rate as scored (0: goal points)
@@ -78,10 +78,10 @@ def settings_present(dataset: Dataset) -> list[str]:
 
 
 def vocabulary_source(dataset: Dataset, setting: str | None = None, metric: str | None = None, prefer: tuple[str, ...] = (),
-                      split: str | None = None) -> LabelSource:
+                      split: str | None = None, prefer_hz: int | None = None) -> LabelSource:
     """One ``vocabulary_scores`` setting: ``setting`` if given, else the only one of ``metric`` left after keeping,
-    preference by preference, those naming ``prefer`` parts (``gen_gt``, ``ec_none``) when any do; a named error
-    listing the settings otherwise."""
+    preference by preference, those naming ``prefer`` parts (``gen_gt``, ``ec_none``) when any do, then those scored
+    at ``prefer_hz`` (0: goal points) when any are; a named error listing the settings otherwise."""
     present = settings_present(dataset)
     if not present:
         raise NoDataError(f"{dataset.root}: no vocabulary_scores; run `clear-data score-vocabulary` first")
@@ -93,6 +93,8 @@ def vocabulary_source(dataset: Dataset, setting: str | None = None, metric: str 
         chosen = [s for s in present if metric is None or s.split("-")[0] == metric_version(metric).name]
         for part in prefer:
             chosen = [s for s in chosen if part in s.split("-")] or chosen
+        if prefer_hz is not None and len(chosen) > 1:
+            chosen = [s for s in chosen if _scored_hz(dataset, s) == prefer_hz] or chosen
         if len(chosen) != 1:
             need = f" with metric {metric}" if metric else ""
             raise ConfigError(f"{dataset.root}: {len(chosen)} vocabulary_scores settings{need} ({chosen or present}); "
@@ -107,6 +109,16 @@ def vocabulary_source(dataset: Dataset, setting: str | None = None, metric: str 
                        {"source": "vocabulary", "setting": chosen[0], "vocabulary": head["vocabulary"], "rule": head["rule"],
                         "scored_hz": head["scored_hz"]},
                        int(head["vocabulary_size"]), head["rule"], int(head["scored_hz"]))
+
+
+def _scored_hz(dataset: Dataset, setting: str) -> int | None:
+    """The pose rate a setting's entries were scored at (its first file's first row)."""
+    for path in dataset.files(TABLE):
+        if _partition(path, "setting") == setting:
+            rows = pq.read_table(path, columns=["scored_hz"]).slice(0, 1).to_pylist()
+            if rows:
+                return int(rows[0]["scored_hz"])
+    return None
 
 
 def _vocabulary_scenes(path: Path, split: str, metric: str) -> Iterator[SceneLabelSet]:

@@ -1,11 +1,12 @@
 """Time score-vocabulary with an 8,192-entry vocabulary over the demo world; project to navtrain.
 
     python -m pipelines.benchmarks.bench_score_vocabulary [--work DIR] [--logs 4] [--size 8192]
-        [--metric epdms] [--progress-mode gen_gt] [--workers 1] [--export gtrs] [--json]
+        [--metric epdms] [--progress-mode gen_gt] [--rule ztrs] [--hz 10] [--workers 1] [--export gtrs] [--json]
 
 Builds (once, under ``--work``) the demo world (``synth --logs 4 --no-images``), ingests it and
 caches the metric (timed apart), writes a GTRS-style ``traj_final/{K}.npy`` of K kinematic
-rollouts at 10 Hz and imports it (the demo world has ~100 distinct expert futures, too few for a
+rollouts at 10 Hz and imports it (``--hz 2``: its rows 4, 9, …, 39 as an 8-pose file, so the two
+rates can be timed side by side; the demo world has ~100 distinct expert futures, too few for a
 K-means vocabulary of 8,192), then scores every scene × entry from scratch (the setting's markers
 are removed first; the job is deterministic) and exports the labels. Reports scenes/s, CPU s per
 scene (one BLAS thread, so per core), the workers' peak RSS, bytes per scene, and the projection
@@ -44,14 +45,15 @@ def prepare(work: Path, logs: int, metric: str) -> tuple[Path, dict]:
     return root, took
 
 
-def import_vocabulary(work: Path, root: Path, size: int) -> float:
-    """Seconds to import a GTRS-style (K, 40, 3) float32 10 Hz file of K kinematic rollouts."""
+def import_vocabulary(work: Path, root: Path, size: int, hz: int = 10) -> float:
+    """Seconds to import a GTRS-style (K, 40, 3) float32 10 Hz file of K kinematic rollouts (hz 2: its 2 Hz rows)."""
     from clear_data.trajectory.kinematic import sample_trajectories
     from pipelines.vocabulary import VocabularyConfig, run
 
-    path = work / f"{size}.npy"
+    path = work / f"{size}_{hz}hz.npy"
     if not path.is_file():
-        np.save(path, sample_trajectories(size, seed=0, num_poses=40, dt_s=0.1).poses.astype(np.float32))
+        poses = sample_trajectories(size, seed=0, num_poses=40, dt_s=0.1).poses.astype(np.float32)
+        np.save(path, poses if hz == 10 else poses[:, 4::5])
     start = time.perf_counter()
     run(VocabularyConfig(root, None, import_file=path))
     return time.perf_counter() - start
@@ -74,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--size", type=int, default=8192)
     parser.add_argument("--metric", default="epdms")
     parser.add_argument("--progress-mode", default="gen_gt")
+    parser.add_argument("--rule", default="ztrs")
+    parser.add_argument("--hz", type=int, choices=(2, 10), default=10, help="score the rollouts' 40 poses or their 2 Hz rows")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--export", default="gtrs", help="format to export afterwards ('' to skip)")
     parser.add_argument("--json", action="store_true")
@@ -86,10 +90,10 @@ def main(argv: list[str] | None = None) -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()[0]
     root, took = prepare(args.work, args.logs, args.metric)
-    took["import_s"] = import_vocabulary(args.work, root, args.size)
+    took["import_s"] = import_vocabulary(args.work, root, args.size, args.hz)
     dataset = Dataset(root)
-    config = score_vocabulary.ScoreVocabularyConfig(root, args.metric, args.progress_mode, args.size, workers=args.workers,
-                                                    progress=False)
+    config = score_vocabulary.ScoreVocabularyConfig(root, args.metric, args.progress_mode, args.size, rule=args.rule,
+                                                    workers=args.workers, progress=False)
     setting = config.settings.name(args.size)
     for marker in dataset.markers(STAGE.name):
         if marker.shard.endswith(setting):
@@ -98,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     scenes = summary.scenes
     files = [p for p in dataset.files(TABLE) if f"setting={setting}" in str(p)]
     cpu = summary.cpu_s / max(scenes, 1)
-    row = {"scenes": scenes, "entries": args.size, "metric": args.metric, "progress_mode": args.progress_mode,
+    row = {"scenes": scenes, "entries": args.size, "hz": args.hz, "metric": args.metric, "progress_mode": args.progress_mode,
            "workers": args.workers, "wall_s": round(summary.jobs.seconds, 1),
            "scenes_per_s": round(scenes / max(summary.jobs.seconds, 1e-9), 3), "cpu_s_per_scene": round(cpu, 3),
            "cpu_ms_per_scene_entry": round(1e3 * cpu / args.size, 4),

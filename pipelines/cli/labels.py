@@ -49,12 +49,13 @@ def _score_vocabulary(args) -> int:
 
 def _add_export(sub):
     p = parser(sub, "export", "vocabulary labels (or pools) in the files GTRS / ZTRS / Hydra-MDP, WoTE or GoalFlow load",
-               description="Vocabulary labels (or pools) in the files the field's training code loads, under --out DIR:\n"
-                           "  gtrs:     vocab_pdm_score_{K}.pkl (token → 9 keys of (K,) float16) + {K}.npy (K x 40 x 3 float32, "
-                           "10 Hz)\n"
-                           "  wote:     formatted_pdm_score_{K}.npy (np.save of token → {valid, trajectory_scores}) + "
-                           "trajectory_anchors_{K}.npy\n"
-                           "  goalflow: {token}.gz.npz (array1: (K,) DAC) + cluster_points_{K}_.npy (goal points)\n"
+               description="Vocabulary labels (or pools) in the files the field's training code loads, at its default "
+                           "config paths under --out DIR:\n"
+                           "  gtrs:     traj_pdm_v2/ori/navtrain_{K}.pkl (token → 9 keys of (K,) float16) + traj_final/{K}.npy "
+                           "(K x 40 x 3 float32, 10 Hz)\n"
+                           "  wote:     dataset/extra_data/planning_vb/formatted_pdm_score_{K}.npy (np.save of token → {valid, "
+                           "trajectory_scores}) + trajectory_anchors_{K}.npy\n"
+                           "  goalflow: dac_label/{token}.gz.npz (array1: (K,) DAC) + data/cluster_points_{K}_.npy (goal points)\n"
                            "--source pools: K = a scene's pool, plus trajectories_{K}.pkl (token → its (K, 8, 3) poses).")
     dataset_arg(p)
     p.add_argument("--format", required=True, choices=("gtrs", "wote", "goalflow"), help="the consumer's layout")
@@ -63,8 +64,8 @@ def _add_export(sub):
                    help="vocabulary_scores (score-vocabulary) or the pools' candidates table")
     p.add_argument("--shards", type=int, default=1, help="gtrs / wote: N files of contiguous tokens (_sub1 … _subN)")
     p.add_argument("--setting", default=None,
-                   help="vocabulary_scores setting, e.g. epdms-gen_gt-hf_on-ec_none-k8192 (default: the only one of the "
-                        "format's metric, preferring its own EP mode)")
+                   help="vocabulary_scores setting, e.g. epdms-gen_gt-hf_on-ec_none-ztrs-k8192 (default: the only one of "
+                        "the format's metric, preferring its own generator's EP mode, filter, EC and rule)")
     p.add_argument("--metric", default=None, metavar="pdms|epdms",
                    help="labels of this metric (default: gtrs epdms, wote pdms, goalflow whichever exists)")
     p.add_argument("--split", default=None, help="only this split's scenes")
