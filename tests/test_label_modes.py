@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from clear_data.labels.progress import gen_gt_progress, normalised_progress
-from clear_data.labels.rules import apply_rule
+from clear_data.labels.rules import apply_rule, ddc_v1_0
 from clear_data.labels.score import entry_sampling, score_entries
 from clear_data.labels.settings import LabelSettings
 from clear_data.pdm.cache.table import caches_from_table
@@ -94,6 +94,29 @@ def test_wote_rule_is_navsim_v1_0_ddc_multiplicative_over_the_pool():
     # below the 5 m threshold: 1, or 0 where M = 0
     low = apply_rule(wote, values, raw / 10, 99.0, ())
     np.testing.assert_array_equal(low["ep"], [1.0, 1.0, 0.0, 1.0])
+
+
+def test_wote_ddc_windows_over_the_anchor_axis():
+    """NAVSIM v1.0's DDC (WoTE): anchor i sums the oncoming travel of anchors i−h … i, step by step, then takes the
+    worst step; v1.1 sums anchor i's own steps t−h … t."""
+    oncoming = np.zeros((5, 4))
+    oncoming[0, 2] = 1.5  # anchor 0 alone: 1.5 m at one step
+    oncoming[3, 2] = 1.0  # anchor 3: 1 m at the same step
+    oncoming[4, 0] = 0.5
+    got = ddc_v1_0(oncoming, 2, 2.0, 6.0)  # window of 3 anchors
+    # anchor 1, 2: window {0,1}, {0,1,2} → 1.5 at step 2 (< 2 → 1); anchor 3: {1,2,3} → 1.0; anchor 4: {2,3,4} → 1.0
+    np.testing.assert_array_equal(got, [1.0, 1.0, 1.0, 1.0, 1.0])
+    oncoming[2, 2] = 0.6  # now anchors 2 ({0,1,2}: 2.1) and 3 ({1,2,3}: 1.6) and 4 ({2,3,4}: 1.6)
+    np.testing.assert_array_equal(ddc_v1_0(oncoming, 2, 2.0, 6.0), [1.0, 1.0, 0.5, 1.0, 1.0])
+    oncoming[1, 2] = 5.0  # anchors 1, 2, 3 see ≥ 6 m → 0; anchor 0 only itself (1.5) → 1; anchor 4: {2,3,4} 1.6 → 1
+    np.testing.assert_array_equal(ddc_v1_0(oncoming, 2, 2.0, 6.0), [1.0, 0.0, 0.0, 0.0, 1.0])
+    # through the rule (h = 1 s / 0.1 s = 10 anchors, so anchor 4 sees all five: 8.1 m): DDC replaced, multiplying
+    # into EP's mask and the score
+    values = {"nc": np.ones(5), "dac": np.ones(5), "ddc": np.ones(5), "ep": np.zeros(5), "ttc": np.ones(5),
+              "comfort": np.ones(5)}
+    out = apply_rule(LabelSettings("pdms", "pool", rule="wote"), values, np.full(5, 10.0), 0.0, (), oncoming_m=oncoming)
+    np.testing.assert_array_equal(out["ddc"], [1.0, 0.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(out["pdms"], [1.0, 0.0, 0.0, 0.0, 0.0])
 
 
 def test_rule_settings_are_checked_and_named():

@@ -117,8 +117,10 @@ def _scored_in_chunks(settings: LabelSettings, cache: MetricCache, poses: np.nda
         alone = score_candidates(version, cache, np.asarray(expert, dtype=np.float64)[None], human_filter=False,
                                  context=context)
         frame = PreviousFrame(alone.states, alone.time_us)
+    oncoming = (np.concatenate([p.oncoming_m for p in parts])[:k] if all(p.oncoming_m is not None for p in parts)
+                else None)
     entries = CandidateScores(version.name, values, {}, {}, np.concatenate([p.progress_m for p in parts])[:k],
-                              parts[0].reference_masked_progress, (), False, parts[0].time_us, states)
+                              parts[0].reference_masked_progress, (), False, parts[0].time_us, states, oncoming)
     return _Scored(entries, failed, applied, frame)
 
 
@@ -138,7 +140,8 @@ def score_entries(settings: LabelSettings, cache: MetricCache, poses: np.ndarray
     scored = _scored_in_chunks(settings, cache, poses, expert if settings.ec == "expert" else None, context, chunk,
                                keep or previous is not None)
     raw, failed = scored.entries, scored.human_failed
-    values = apply_rule(settings, dict(raw.values), raw.progress_m, raw.reference_masked_progress, failed)
+    values = apply_rule(settings, dict(raw.values), raw.progress_m, raw.reference_masked_progress, failed,
+                        oncoming_m=raw.oncoming_m)
     scores = CandidateScores(version.name, values, {}, {}, raw.progress_m, raw.reference_masked_progress, failed,
                              scored.human_filter_applied, raw.time_us, raw.states)
     if previous is not None:

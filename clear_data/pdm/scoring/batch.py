@@ -49,9 +49,11 @@ class MetricResult:
     value: np.ndarray  # (N,) float
     step: np.ndarray  # (N,) float 0.1 s step of the first failure, inf if none
     token: np.ndarray | None = None  # (N,) str object responsible ("" if none), where the metric names one
+    per_step: np.ndarray | None = None  # (N, T) the per-step operand, where a label rule needs it (DDC: oncoming m)
 
     def rows(self, index) -> MetricResult:
-        return MetricResult(self.value[index], self.step[index], None if self.token is None else self.token[index])
+        return MetricResult(self.value[index], self.step[index], None if self.token is None else self.token[index],
+                            None if self.per_step is None else self.per_step[index])
 
 
 def never_failed(value: np.ndarray) -> MetricResult:

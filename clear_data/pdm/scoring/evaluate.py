@@ -59,6 +59,7 @@ class CandidateScores:
     human_filter_applied: bool  # the filter ran (switched on, version has one, original scene with a human)
     time_us: int  # scene start, for pairing EC with the next scene
     states: np.ndarray  # (N, 41, 11) simulated candidate states (EC of the next scene uses them)
+    oncoming_m: np.ndarray | None = None  # (N, 41) centre travel per step outside on-route lanes (DDC's operand)
 
     def __getitem__(self, column: str) -> np.ndarray:
         """Any output column: a sub-score, the aggregate, ``progress_m``, a step or a token column."""
@@ -164,8 +165,9 @@ def score_candidates(version: MetricVersion, cache: MetricCache, poses: np.ndarr
     values[version.name] = version.aggregate(values)
     steps = {s.step_column: _steps(results[s.name].step[rows]) for s in version.sub_scores if s.step_column}
     tokens = {s.token_column: results[s.name].token[rows] for s in version.sub_scores if s.token_column}
+    oncoming = next((r.per_step[rows] for r in results.values() if r.per_step is not None), None)
     return CandidateScores(version.name, {c: values[c] for c in version.columns}, steps, tokens, progress[rows],
-                           reference_masked, failed, use_filter, int(cache.ego.time_us), candidates)
+                           reference_masked, failed, use_filter, int(cache.ego.time_us), candidates, oncoming)
 
 
 def _gap_s(time_us: int, previous_time_us: int) -> float:

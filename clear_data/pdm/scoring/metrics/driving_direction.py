@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from clear_data.pdm.scoring.batch import MetricResult, SimulatedBatch, never_failed
+from clear_data.pdm.scoring.batch import MetricResult, SimulatedBatch
 from clear_data.pdm.scoring.footprint import CENTER
 
 _LANES = 8  # NumPy's pairwise sum keeps 8 partial sums for 8 ≤ n ≤ 128 elements
@@ -60,4 +60,4 @@ def driving_direction_compliance(batch: SimulatedBatch, outside_intersections: b
     worst = window_sums(progress, horizon).max(axis=-1)  # (N,)
     value = np.where(worst < scorer.driving_direction_compliance_threshold_m, 1.0,
                      np.where(worst < scorer.driving_direction_violation_threshold_m, 0.5, 0.0))
-    return never_failed(value)
+    return MetricResult(value, np.full(len(value), np.inf), per_step=progress)
