@@ -94,9 +94,10 @@ def test_readme_label_commands_run_as_written(tmp_path):
     assert len(npz) == tokens
     with np.load(npz[0]) as data:
         assert data["array1"].shape == (8192,) and set(np.unique(data["array1"])) <= {0.0, 1.0}
-    # GoalFlow run_dac_score (dac_score over the goal points), every token
+    # GoalFlow run_dac_score (dac_score over the goal points): every token it labels (its navtrain filter wants 12
+    # future frames, so the log's last two scenes are not among them)
     theirs = oracle("goalflow_k8192")
-    assert {p.name.split(".")[0] for p in npz} == set(theirs)
+    assert len(theirs) == tokens - 2 and set(theirs) <= {p.name.split(".")[0] for p in npz}
     for token, keys in theirs.items():
         with np.load(devkit / "dac_label" / f"{token}.gz.npz") as data:
             assert np.array_equal(data["array1"], keys["array1"]), token
