@@ -4,7 +4,6 @@ entries scored from their own 40 poses (and, where an oracle run left its file, 
 
 from __future__ import annotations
 
-import os
 import shutil
 from pathlib import Path
 
@@ -12,16 +11,16 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from clear_data.errors import ConfigError, ShapeError
 from clear_data.labels.progress import gen_gt_progress, normalised_progress
 from clear_data.labels.rules import apply_rule, ddc_v1_0
 from clear_data.labels.score import entry_sampling, score_entries
 from clear_data.labels.settings import LabelSettings
 from clear_data.pdm.cache.table import caches_from_table
-from clear_data.pdm.scoring.aggregate import ep_v1, ep_v2
 from clear_data.pdm.config import CANDIDATE_SAMPLING, Sampling
+from clear_data.pdm.scoring.aggregate import ep_v1, ep_v2
 from clear_data.pdm.scoring.evaluate import previous_frame, score_candidates
 from clear_data.pdm.versions import EPDMS, PDMS
-from clear_data.errors import ConfigError, ShapeError
 from clear_data.tables import Dataset
 
 
@@ -160,30 +159,36 @@ def test_10hz_entries_are_simulated_from_their_own_poses(set_a_cached):
     np.testing.assert_allclose(linear.values["epdms"], coarse.values["epdms"], rtol=0, atol=1e-6)
 
 
-ORACLE = Path(os.environ.get("CLEAR_ORACLE_DIR", Path(__file__).resolve().parents[2] / "oracles" / "out"))
+ORACLES = Path(__file__).resolve().parent / "data" / "consumer_oracles"
 
 
-@pytest.mark.parametrize("run", ["set_a_10hz", "set_a_gtrs10"])
-def test_10hz_scores_equal_an_official_oracle_run(set_a, set_a_cached, run):
-    """Where an oracle run of the official v1.1 scorer on 40-pose inputs left its files (``CLEAR_ORACLE_DIR``/<run>/:
-    candidates10.parquet, expected10.parquet), every sub-score agrees; skipped otherwise."""
-    folder = ORACLE / run
-    if not (folder / "expected10.parquet").is_file():
-        pytest.skip(f"no oracle output in {folder}")
-    candidates = pq.read_table(folder / "candidates10.parquet").to_pandas()
-    expected = pq.read_table(folder / "expected10.parquet").to_pandas().set_index(["scene_token", "candidate_id"])
-    caches = caches_of(set_a_cached, PDMS)
-    got = {}
-    for token, group in candidates.groupby("scene_token"):
-        scores = score_candidates(PDMS, caches[token], np.stack([np.stack(p) for p in group["poses"]]),
-                                  candidate_sampling=Sampling(40, 0.1))
-        got.update({(token, i): {c: scores.values[c][n] for c in PDMS.columns} for n, i in enumerate(group["candidate_id"])})
-    keys = list(expected.index)
-    for column in ("nc", "dac", "ddc", "ttc", "comfort"):
-        assert _share([got[k][column] for k in keys], expected[column]) == 1.0, column
-    for column in ("ep", "pdms"):  # near-stationary entries: the simulator's 1e-7 m (also at 2 Hz), see the report
-        np.testing.assert_allclose([got[k][column] for k in keys], expected[column], rtol=0, atol=1e-6, err_msg=column)
-        assert _share([got[k][column] for k in keys], expected[column]) >= 0.97, column
+def test_10hz_entries_against_ztrs_generator_on_set_a(set_a_cached):
+    """ZTRS d560cd8's generator (``pdm_score_full_v2``, NAVSIM >= 2.2's scorer, ``PROGRESS_MODE=gen_gt``) on set_a with
+    256 kinematic rollouts at 10 Hz (``tests/data/consumer_oracles``): every sub-score but EP equal as float16, bit
+    for bit, the rule's ones included (scene f7b49fc9…'s human fails TTC and LK); EP and ``pdm_score`` equal wherever
+    its PDM-Closed reference (NAVSIM >= 2.2's metric caching) agrees with v2.0's, which set_a's official run used."""
+    from clear_data.labels.exports import GTRS_KEYS
+    from clear_data.trajectory.kinematic import sample_trajectories
+
+    vocab = sample_trajectories(256, seed=1, num_poses=40, dt_s=0.1).poses.astype(np.float32)
+    caches = caches_of(set_a_cached, EPDMS)
+    settings = LabelSettings("epdms", "gen_gt", rule="ztrs")
+    with np.load(ORACLES / "ztrs_set_a_k256.npz") as data:
+        theirs = {item: data[item] for item in data.files}
+    tokens = sorted({item.split("/")[0] for item in theirs})
+    assert tokens == sorted(caches)
+    same, filtered = {"ego_progress": 0, "pdm_score": 0}, 0
+    for token in tokens:
+        labels, _ = score_entries(settings, caches[token], vocab)
+        filtered += bool(labels.human_failed)
+        for key, name in GTRS_KEYS:
+            got, want = labels.values["epdms" if name == "score" else name].astype(np.float16), theirs[f"{token}/{key}"]
+            if key in same:
+                same[key] += int((got == want).sum())
+            else:
+                assert np.array_equal(got, want), (token, key, int((got != want).sum()))
+    assert filtered == 1
+    assert min(same.values()) >= 2387, same  # of 3,584 (README: the PDM-Closed reference)
 
 
 # -- conformance: official mode is the official evaluation; gen_gt uses the official operands --

@@ -19,12 +19,12 @@ import numpy as np
 
 from clear_data.errors import ShapeError
 from clear_data.pdm.cache.metric_cache import ORIGINAL, MetricCache
+from clear_data.pdm.config import CANDIDATE_SAMPLING, Sampling
 from clear_data.pdm.scoring.aggregate import apply_human_filter, human_zero_metrics, multiplicative_product
 from clear_data.pdm.scoring.batch import MetricResult, ScoringContext, SimulatedBatch, build_batch, scoring_context
 from clear_data.pdm.scoring.metrics.extended_comfort import extended_comfort
 from clear_data.pdm.scoring.metrics.history_comfort import history_states
 from clear_data.pdm.scoring.metrics.progress import ego_progress
-from clear_data.pdm.config import CANDIDATE_SAMPLING, Sampling
 from clear_data.pdm.simulation.simulator import simulate_batches
 from clear_data.pdm.simulation.trajectory import candidate_poses, sample_poses, sample_times_us
 
