@@ -8,18 +8,26 @@ prompt for a model that is slow per token (:class:`PromptView`).
 """
 
 from clear_data.qa.config import QaConfig
-from clear_data.qa.context import (QaMap, QaMaps, SceneObservation, build_qa_map, camera_index, log_observations,
-                                   scene_history, scene_index)
+from clear_data.qa.context import (
+                                   QaMap,
+                                   QaMaps,
+                                   SceneObservation,
+                                   build_qa_map,
+                                   camera_index,
+                                   log_observations,
+                                   scene_history,
+                                   scene_index,
+)
 from clear_data.qa.facts import INFLUENTIAL, ROAD_TYPES, SIGNALS, SceneFacts, scene_facts
 from clear_data.qa.generate import QaPair, qa_pair, scene_qa, waypoints_text
 from clear_data.qa.prompt import PROMPT_VERSION, PromptView, scene_prompt, view_prompt
 from clear_data.qa.recogdrive import (
-                                      ImportedRecord,
-                                      MalformedRecord,
-                                      QaImportError,
-                                      UnmatchedRecord,
-                                      match_record,
-                                      read_recogdrive,
+                                   ImportedRecord,
+                                   MalformedRecord,
+                                   QaImportError,
+                                   UnmatchedRecord,
+                                   match_record,
+                                   read_recogdrive,
 )
 from clear_data.qa.table import IMPORT_STAGE, STAGE, TABLE, QaRow, generated_rows, imported_rows, qa_table, scene_prompts
 from clear_data.qa.templates import CASES, QA_TYPES, ParsedAnswer, Templates, load_templates, parse_answer
