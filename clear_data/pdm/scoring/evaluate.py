@@ -19,6 +19,7 @@ import numpy as np
 
 from clear_data.errors import ShapeError
 from clear_data.pdm.cache.metric_cache import ORIGINAL, MetricCache
+from clear_data.pdm.config import CANDIDATE_SAMPLING, Sampling
 from clear_data.pdm.scoring.aggregate import apply_human_filter, human_zero_metrics, multiplicative_product
 from clear_data.pdm.scoring.batch import MetricResult, ScoringContext, SimulatedBatch, build_batch, scoring_context
 from clear_data.pdm.scoring.metrics.extended_comfort import extended_comfort
@@ -58,6 +59,7 @@ class CandidateScores:
     human_filter_applied: bool  # the filter ran (switched on, version has one, original scene with a human)
     time_us: int  # scene start, for pairing EC with the next scene
     states: np.ndarray  # (N, 41, 11) simulated candidate states (EC of the next scene uses them)
+    oncoming_m: np.ndarray | None = None  # (N, 41) centre travel per step outside on-route lanes (DDC's operand)
 
     def __getitem__(self, column: str) -> np.ndarray:
         """Any output column: a sub-score, the aggregate, ``progress_m``, a step or a token column."""
@@ -118,8 +120,13 @@ def reference_poses(cache: MetricCache, version: MetricVersion) -> np.ndarray:
 
 
 def score_candidates(version: MetricVersion, cache: MetricCache, poses: np.ndarray, *, human_filter: bool = True,
-                     previous: PreviousFrame | None = None, context: ScoringContext | None = None) -> CandidateScores:
-    """Scores of candidates (N, 8, 3) given in the ego rear-axle frame at t = 0.5 … 4 s.
+                     previous: PreviousFrame | None = None, context: ScoringContext | None = None,
+                     candidate_sampling: Sampling = CANDIDATE_SAMPLING) -> CandidateScores:
+    """Scores of candidates (N, P, 3) given in the ego rear-axle frame at ``candidate_sampling``'s instants.
+
+    The default is NAVSIM's ``Trajectory`` sampling, 8 poses at t = 0.5 … 4 s; ``Sampling(40, 0.1)``
+    scores a 10 Hz trajectory from its own 40 poses (``Trajectory(poses, TrajectorySampling(
+    time_horizon=4, interval_length=0.1))``, as the GTRS/ZTRS label generator builds it).
 
     ``human_filter``: v2's penalty filter (official default on; it never runs on synthetic scenes).
     ``previous``: v2, the preceding adjacent scene's candidate states, for EC. ``context``: reuse a
@@ -128,8 +135,8 @@ def score_candidates(version: MetricVersion, cache: MetricCache, poses: np.ndarr
     context = context if context is not None else scoring_context(cache)
     sampling, scorer = version.config.proposal_sampling, version.config.scorer
     # one time loop; the reference (and human) is simulated as its own batch, so its floats depend on the cache only
-    fixed, candidates = simulate_batches([reference_poses(cache, version), candidate_poses(poses, cache.ego, sampling)],
-                                         cache.ego, sampling)
+    fixed, candidates = simulate_batches([reference_poses(cache, version),
+                                          candidate_poses(poses, cache.ego, sampling, candidate_sampling)], cache.ego, sampling)
     use_filter = (human_filter and version.human_filter and cache.scene_type == ORIGINAL
                   and cache.human_poses is not None)
     first = 2 if use_filter else 1  # rows: PDM-Closed, [human,] candidates
@@ -158,8 +165,9 @@ def score_candidates(version: MetricVersion, cache: MetricCache, poses: np.ndarr
     values[version.name] = version.aggregate(values)
     steps = {s.step_column: _steps(results[s.name].step[rows]) for s in version.sub_scores if s.step_column}
     tokens = {s.token_column: results[s.name].token[rows] for s in version.sub_scores if s.token_column}
+    oncoming = next((r.per_step[rows] for r in results.values() if r.per_step is not None), None)
     return CandidateScores(version.name, {c: values[c] for c in version.columns}, steps, tokens, progress[rows],
-                           reference_masked, failed, use_filter, int(cache.ego.time_us), candidates)
+                           reference_masked, failed, use_filter, int(cache.ego.time_us), candidates, oncoming)
 
 
 def _gap_s(time_us: int, previous_time_us: int) -> float:
