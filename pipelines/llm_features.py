@@ -37,8 +37,13 @@ class LlmFeaturesConfig:
     batch_size: int = 8  # prompts per forward pass (part of the inputs: it moves float rounding)
     max_length: int = 1024  # prompt tokens kept (cut from the front)
     progress: bool = True
+    device: str = "cpu"  # where the LLM runs (clear_models.device); like the thread count, not an input
+    dtype: str = "float32"  # the weights as loaded: bfloat16 halves the memory (an input: it changes the states)
 
     def __post_init__(self) -> None:
+        from clear_models.device import Placement
+
+        Placement(self.device, self.dtype)
         if not Path(self.checkpoint).is_dir():
             raise ConfigError(f"--checkpoint {self.checkpoint}: not a directory")
         if not self.layers:
@@ -115,9 +120,11 @@ def run(config: LlmFeaturesConfig) -> LlmFeaturesSummary:
     if not logs:
         raise NoDataError(f"{dataset.root}: no ingested logs with scenes; run `{INGEST.command}` first")
     prompts = scene_prompts(dataset)  # refuses a missing qa table or another prompt layout
-    reader = load_reader(config.checkpoint)
+    reader = load_reader(config.checkpoint, config.device, config.dtype)
     settings = {**reader.settings(), "layers": list(config.layers), "last_k": config.last_k,
                 "batch_size": config.batch_size, "max_length": config.max_length}
+    if config.dtype != "float32":  # float32 shards made before dtypes existed stay current
+        settings["dtype"] = config.dtype
     shards = sorted(logs)
     inputs, blocked = plan_inputs(shards, lambda s: {**dataset.upstream(INGEST.name, s, INGEST.command),
                                                      **dataset.upstream(QA_STAGE.name, s, QA_STAGE.command),

@@ -39,6 +39,7 @@ from clear_data.tables import Dataset, load_schema, write_json, write_parquet
 from clear_data.tables.codecs import nested
 from clear_models.data.memory import SceneMemory, scene_memory
 from clear_models.decoder.generator import SPEC as DECODER
+from clear_models.device import Placement
 from clear_models.planner import STAGES, ClearPlanner, Plan
 from clear_models.scheduler.config import SchedulerConfig
 from clear_models.scheduler.model import AdaptiveScheduler
@@ -61,9 +62,12 @@ class PlanConfig:
     n: int | None = None
     seed: int = 0
     batch_size: int = 64
+    device: str = "cpu"  # where the three networks run (clear_models.device)
+    dtype: str = "float32"  # or bfloat16 autocast
     progress: bool = True
 
     def __post_init__(self) -> None:
+        Placement(self.device, self.dtype)
         if (self.alpha is None) != (self.n is None):
             raise ConfigError("plan: give both --alpha and --n (a fixed scheme) or neither (the scheduler chooses)")
         if self.alpha is not None and (not 0 <= self.alpha <= 1 or self.n < 1):
@@ -154,15 +158,19 @@ def run(config: PlanConfig) -> PlanSummary:
     chain = Chain(run_directory(dataset.root, "decoder", config.decoder), run_directory(dataset.root, "scorer", config.scorer),
                   run_directory(dataset.root, "scheduler", config.scheduler) if config.alpha is None else None)
     checked = chain.check(splits)
-    decoder = DECODER.build(dataset, {"checkpoint": str(chain.decoder)})
+    placement = Placement(config.device, config.dtype)
+    decoder = DECODER.build(dataset, {"checkpoint": str(chain.decoder), "device": config.device})
     scorer, scorer_meta = _scorer(chain.scorer)
+    scorer = scorer.to(placement.torch_device)
     if chain.scheduler is not None:
         scheduler, meta = _scheduler(chain.scheduler)
         schemes = list(zip(meta["schemes"]["alpha"], meta["schemes"]["n"]))
-        planner = ClearPlanner(decoder, scorer, scheduler, schemes, seed=config.seed)
+        planner = ClearPlanner(decoder, scorer, scheduler.to(placement.torch_device), schemes, seed=config.seed,
+                               placement=placement)
         scheduler_source, scheduler_name = meta["memory"], str(chain.scheduler)
     else:
-        planner = ClearPlanner(decoder, scorer, None, fixed=(config.alpha, config.n), seed=config.seed)
+        planner = ClearPlanner(decoder, scorer, None, fixed=(config.alpha, config.n), seed=config.seed,
+                               placement=placement)
         scheduler_source, scheduler_name = None, f"fixed α = {config.alpha}, N = {config.n}"
     logs = select_tokens(dataset, config.split, splits.require(dataset.root, config.role) if config.role else None)
     navsim_splits = {log: s for log, (s, _) in log_shards(dataset).items()}
@@ -191,13 +199,15 @@ def run(config: PlanConfig) -> PlanSummary:
     in_sample = sorted({log for trained in checked["trained_logs"].values() for log in trained} & set(logs))
     record = {"role": config.role, "splits": splits.fingerprint, "shared": splits.shared, "logs": sorted(logs),
               "scenes": len(plans), "upstream": checked["upstream"], "in_sample_logs": in_sample,
-              "runs": {k: str(v) for k, v in vars(chain).items() if v is not None}}
-    write_outputs(config.out, plans, seconds, config.batch_size, record)
+              "runs": {k: str(v) for k, v in vars(chain).items() if v is not None}, "placement": placement.record()}
+    write_outputs(config.out, plans, seconds, config.batch_size, record, placement.record()["name"])
     return PlanSummary(Path(config.out), len(plans), {k: 1000 * v / len(plans) for k, v in seconds.items()},
                        float(np.mean([p.n for p in plans])), scorer_meta["memory"], scheduler_name, in_sample)
 
 
-def write_outputs(out: Path, plans: list[Plan], seconds: dict[str, float], batch_size: int, record: dict) -> None:
+def write_outputs(out: Path, plans: list[Plan], seconds: dict[str, float], batch_size: int, record: dict,
+                  device: str = "cpu") -> None:
+    """``device``: what ran the networks, as the latency table records it ("cpu" or the GPU's name)."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(record_path(out), record)
@@ -214,7 +224,7 @@ def write_outputs(out: Path, plans: list[Plan], seconds: dict[str, float], batch
                         "ms_per_scene": pa.array([1000 * seconds[s] / len(plans) for s in stages], pa.float64()),
                         "batch_size": pa.array([batch_size] * len(stages), pa.int64()),
                         "threads": pa.array([torch.get_num_threads()] * len(stages), pa.int64()),
-                        "device": pa.array(["cpu"] * len(stages))})
+                        "device": pa.array([device] * len(stages))})
     for name, table, path in (("plan", plan, sidecar(out, "plan")), ("plan_latency", latency, sidecar(out, "latency")),
                               ("submission", submission, out)):  # the submission last: its presence means complete
         write_parquet(load_schema(name).conform(table, str(path)), path)

@@ -121,6 +121,9 @@ class PoolsConfig:
         checkpoint = overrides.pop("checkpoint", None)
         if checkpoint is not None:  # --checkpoint DIR: the learned generator's run
             params["checkpoint"] = str(Path(checkpoint).resolve())
+        device = overrides.pop("device", None)
+        if device is not None:  # --device: where a learned generator runs (not part of what its pools are)
+            params["device"] = device
         values = dict(generator=generator, generator_params=params, roles=tuple(raw.get("roles", ())),
                       grid=SchemeGrid(**raw.get("grid", {})), metric=raw["metric"], label_metric=raw["label_metric"],
                       rule=KOptRule(**raw.get("k_opt", {})), seed=int(raw["seed"]), human_filter=bool(raw["human_filter"]),

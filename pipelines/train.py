@@ -99,8 +99,12 @@ def _merge(base: dict, over: dict) -> dict:
 
 
 def load_settings(model: str, path: Path | None = None, overrides: dict | None = None) -> dict:
-    """Defaults of ``configs/train_<model>.toml`` ← ``path`` ← ``overrides`` (None values ignored)."""
-    defaults = tomllib.loads(resources.files("pipelines").joinpath(f"configs/train_{model}.toml").read_text())
+    """Defaults of ``configs/train_<model>.toml`` ← (for ``train llm --base``, the pretrained-model recipe
+    ``configs/train_llm_base.toml``) ← ``path`` ← ``overrides`` (None values ignored)."""
+    configs = resources.files("pipelines").joinpath("configs")
+    defaults = tomllib.loads(configs.joinpath(f"train_{model}.toml").read_text())
+    if model == "llm" and (overrides or {}).get("model", {}).get("base"):
+        defaults = _merge(defaults, tomllib.loads(configs.joinpath("train_llm_base.toml").read_text()))
     if path is not None:
         try:
             defaults = _merge(defaults, tomllib.loads(Path(path).read_text()))
@@ -113,8 +117,11 @@ def load_settings(model: str, path: Path | None = None, overrides: dict | None =
 
 def prepare_run(job: TrainJob, processes: Processes, inputs: dict) -> bool:
     """Check the run directory against the settings and inputs; True when the run is already finished."""
-    identity = {**job.settings, "train": {k: v for k, v in job.settings.get("train", {}).items() if k != "max_steps"}}
-    run_dir = job.run_dir  # max_steps: when to pause, not what is trained
+    train = job.settings.get("train", {})
+    where = {"max_steps", "device"}  # when to pause and where to run, not what is trained
+    identity = {**job.settings, "train": {k: v for k, v in train.items()
+                                          if k not in where and not (k == "dtype" and v == "float32")}}
+    run_dir = job.run_dir
     wanted = json.loads(json.dumps({"model": job.model, "run": job.run, "settings": identity, **inputs}))
     existing = run_dir / RUN_FILE
     if job.restart and processes.is_main:
@@ -157,7 +164,7 @@ def run(job: TrainJob) -> TrainSummary:
         raise NoDataError(f"{job.dataset}: no such dataset directory")
     dataset = Dataset(job.dataset)
     inputs = run_inputs(job, dataset)  # {"data": …, "upstream": …}: the logs it may read, the models it consumes
-    processes = setup()
+    processes = setup(job.train.device)
     try:
         done = prepare_run(job, processes, inputs) if processes.is_main else None
         barrier(processes)

@@ -29,6 +29,28 @@ def sha256_file(path: Path, chunk: int = 1 << 22) -> str:
     return digest.hexdigest()
 
 
+def current_umask() -> int:
+    """The process umask, read without changing it (Linux: /proc/self/status; else set-and-restore)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except OSError:
+        pass
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+def follow_umask(path: Path) -> None:
+    """Give ``path`` (a file, or every file under a folder) the mode ``open()`` would have: 0666 minus the
+    umask. For files other libraries create 0600 (safetensors' weight files, transformers' exports)."""
+    path = Path(path)
+    mode = 0o666 & ~current_umask()
+    for file in ([path] if path.is_file() else [p for p in path.rglob("*") if p.is_file()]):
+        os.chmod(file, mode)
+
+
 def digest_json(value) -> str:
     """sha256 of the canonical JSON of ``value`` (sorted keys): a fingerprint of configs and input sets."""
     return hashlib.sha256(json.dumps(value, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()

@@ -8,7 +8,9 @@ features the scorer reads, is 4× wider than a pool's poses; it is not stored bu
 (scene, α, N, seed) by :meth:`ClearDecoderGenerator.decode` — bit for bit the same forward pass.
 
 Parameters (``[generators.clear-decoder]`` of the pools config, or ``clear-data pools --checkpoint``):
-``checkpoint`` — a decoder run directory (default ``DATASET/models/decoder/default``).
+``checkpoint`` — a decoder run directory (default ``DATASET/models/decoder/default``); ``device`` —
+where it runs (cpu | cuda | cuda:N, ``clear-data pools --device``; not part of what a pool is: the
+noise is drawn on CPU either way, so a GPU pool differs from a CPU one by float rounding only).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from clear_data.trajectory.tables import PCA, PCA_SHARD, load_basis
 from clear_models.data.batch import PlannerInputs
 from clear_models.decoder.config import DecoderConfig
 from clear_models.decoder.model import ClearDecoder, DecoderOutput
+from clear_models.device import check_device, to_device
 from clear_models.train.checkpoint import load_exported, model_hash, read_exported, run_directory
 from clear_models.train.provenance import check_split
 
@@ -57,6 +60,7 @@ class ClearDecoderGenerator:
     checkpoint: str  # sha256 of the weights
     run_dir: str
     trained_logs: frozenset[str] = frozenset()  # the logs it trained on: the pool job never pools them
+    device: str = "cpu"
     name: str = NAME
 
     def describe(self) -> dict[str, Any]:
@@ -67,8 +71,10 @@ class ClearDecoderGenerator:
         check_request(alpha, n)
         g = torch.Generator().manual_seed(int(seed))
         noise = torch.randn(1, n, self.model.config.noise_dim, generator=g)  # (1, n, noise_dim)
+        device = torch.device(self.device)
         with torch.no_grad():
-            return self.model(PlannerInputs.of([scene]), torch.tensor([float(alpha)]), noise)
+            return self.model(to_device(PlannerInputs.of([scene]), device), torch.tensor([float(alpha)]).to(device),
+                              noise.to(device))
 
     def generate(self, scene: PlannerScene, alpha: float, n: int, seed: int) -> Generated:
         """The pool job's call: one thread (its workers parallelise over logs), the caller's setting restored."""
@@ -78,23 +84,25 @@ class ClearDecoderGenerator:
             out = self.decode(scene, alpha, n, seed)
         finally:
             torch.set_num_threads(threads)
-        poses = out.poses[0].double().numpy()  # (n, 8, 3)
-        return Generated(poses, np.full(n, -1, np.int64), out.coefficients[0].double().numpy())
+        poses = out.poses[0].double().cpu().numpy()  # (n, 8, 3)
+        return Generated(poses, np.full(n, -1, np.int64), out.coefficients[0].double().cpu().numpy())
 
 
 def _run_dir(dataset: Dataset, params: Mapping[str, Any]) -> Path:
-    unknown = sorted(set(params) - {"checkpoint"})
+    unknown = sorted(set(params) - {"checkpoint", "device"})
     if unknown:
-        raise ConfigError(f"{NAME}: unknown parameters {unknown}; known ['checkpoint']")
+        raise ConfigError(f"{NAME}: unknown parameters {unknown}; known ['checkpoint', 'device']")
     return run_directory(dataset.root, "decoder", params.get("checkpoint") or "default")
 
 
 def _build(dataset: Dataset, params: Mapping[str, Any]) -> ClearDecoderGenerator:
     """The exported decoder of the run, refused when it was trained under another split than the dataset's."""
     run_dir = _run_dir(dataset, params)
+    device = str(check_device(params.get("device") or "cpu"))
     model, meta = load_decoder(run_dir, dataset)
     data = check_split(run_dir, read_splits(dataset))
-    return ClearDecoderGenerator(model, meta["features"]["encoder"], model_hash(model), str(run_dir), frozenset(data["logs"]))
+    return ClearDecoderGenerator(model.to(device), meta["features"]["encoder"], model_hash(model), str(run_dir),
+                                 frozenset(data["logs"]), device)
 
 
 def _read_scenes(dataset: Dataset, split: str, log: str, generator: ClearDecoderGenerator) -> dict[str, PlannerScene]:

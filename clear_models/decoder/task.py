@@ -33,6 +33,7 @@ from clear_models.data.scenes import SceneIndex, features_of, scene_batches
 from clear_models.decoder.config import DecoderConfig, DriftConfig
 from clear_models.decoder.drift import attraction, drift_loss, drift_target, repulsion, soft_assignment, wta_loss
 from clear_models.decoder.model import ClearDecoder
+from clear_models.device import device_of, to_device
 from clear_models.train.checkpoint import export_model
 from clear_models.train.distributed import Processes
 from clear_models.vae.model import TrajectoryEncoder
@@ -76,8 +77,9 @@ class DecoderTask:
     def loss(self, model, batch) -> tuple[torch.Tensor, dict[str, float]]:
         b, n = len(batch.inputs), self.drift.candidates
         low, high = self.drift.alpha_low, self.drift.alpha_high
-        alpha = low + (high - low) * torch.rand(b, generator=self.generator)  # (B,)
-        noise = torch.randn(b, n, self.config.noise_dim, generator=self.generator)  # (B, N, noise_dim)
+        device = batch.inputs.features.device  # draws on the CPU generator, then moved: the same numbers anywhere
+        alpha = (low + (high - low) * torch.rand(b, generator=self.generator)).to(device)  # (B,)
+        noise = torch.randn(b, n, self.config.noise_dim, generator=self.generator).to(device)  # (B, N, noise_dim)
         out = model(batch.inputs, alpha, noise)
         z = self.vae.encode(out.poses)  # (B, N, Z), gradients flow through the frozen encoder
         targets = batch.targets
@@ -106,6 +108,10 @@ class DecoderTask:
             self.snapshot(model)
         return metrics
 
+    def to(self, device) -> None:
+        """The frozen VAE encoder goes where the decoder goes (the loop calls this)."""
+        self.vae.to(device)
+
     def state_dict(self) -> dict:
         return {"evaluations": self.evaluations}
 
@@ -127,14 +133,15 @@ class DecoderTask:
         poses, codes = [], []
         was_training = model.training
         model.eval()
+        device = device_of(model)
         with torch.no_grad():
             for start in range(0, len(rows), 64):
                 part = rows[start:start + 64]
-                inputs = self.index.inputs(part, features[start:start + 64])
-                noise = torch.randn(len(part), n, self.config.noise_dim, generator=g)
-                out = model(inputs, torch.full((len(part),), float(alpha)), noise)
-                poses.append(out.poses.numpy())
-                codes.append(self.vae.encode(out.poses).numpy())
+                inputs = to_device(self.index.inputs(part, features[start:start + 64]), device)
+                noise = torch.randn(len(part), n, self.config.noise_dim, generator=g).to(device)
+                out = model(inputs, torch.full((len(part),), float(alpha), device=device), noise)
+                poses.append(out.poses.float().cpu().numpy())
+                codes.append(self.vae.encode(out.poses).float().cpu().numpy())
         model.train(was_training)
         return np.concatenate(poses), np.concatenate(codes)
 
@@ -149,7 +156,8 @@ class DecoderTask:
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"eval_{self.evaluations:03d}.npz"
         with torch.no_grad():
-            expert_codes = self.vae.encode(torch.from_numpy(self.index.expert[rows])).numpy()
+            expert = torch.from_numpy(self.index.expert[rows]).to(device_of(model))
+            expert_codes = self.vae.encode(expert).float().cpu().numpy()
         np.savez(path, poses=np.stack([p for p, _ in out]), codes=np.stack([c for _, c in out]),
                  expert=self.index.expert[rows], expert_codes=expert_codes, alphas=np.array(FIGURE_ALPHAS),
                  maneuver=self.index.maneuver[rows], evaluation=self.evaluations)

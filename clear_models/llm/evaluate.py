@@ -38,6 +38,7 @@ import torch.nn.functional as F
 
 from clear_data.qa import QA_TYPES, Templates, parse_answer
 from clear_data.qa.text import NUMBER, numbers_in
+from clear_models.device import device_of, to_device
 from clear_models.llm.corpus import QaItem
 from clear_models.llm.sequences import IGNORE_INDEX, Example, collate
 from clear_models.llm.tokenizer import IM_END
@@ -85,10 +86,10 @@ def _prefix_cache(model, batch: dict[str, torch.Tensor]) -> dict:
     model.model(input_ids=batch["prefix_ids"], attention_mask=prefix_mask, position_ids=positions,
                 cache=cache, use_cache=True)
     span = pair.shape[1]
-    own = (pair[:, :, None] == pair[:, None, :]) & torch.ones(span, span, dtype=torch.bool).tril()  # (G, S, S)
+    own = (pair[:, :, None] == pair[:, None, :]) & torch.ones(span, span, dtype=torch.bool, device=pair.device).tril()  # (G, S, S)
     sees = torch.cat([prefix_mask.bool()[:, None, :].expand(-1, span, -1), own], dim=2)  # (G, S, P + S)
     dtype = model.get_input_embeddings().weight.dtype
-    mask = torch.zeros(sees.shape, dtype=dtype).masked_fill(~sees, torch.finfo(dtype).min)[:, None]
+    mask = torch.zeros(sees.shape, dtype=dtype, device=sees.device).masked_fill(~sees, torch.finfo(dtype).min)[:, None]
     return {"cache": cache, "use_cache": True, "attention_mask": mask, "position_ids": batch["position_ids"]}
 
 
@@ -110,12 +111,14 @@ def answer_nll(model, examples: Sequence[Example], pad_id: int, batch_size: int)
     """Summed NLL (nats) and token count of each example's answer, teacher-forced: (N,), (N,)."""
     nll, count = np.zeros(len(examples)), np.zeros(len(examples), dtype=np.int64)
     order = np.argsort([len(e) for e in examples], kind="stable")
+    device = device_of(model)
     with torch.no_grad():
         for start in range(0, len(order), batch_size):
             index = order[start:start + batch_size]
-            logits, targets, rows = answer_logits(model, collate([examples[i] for i in index], pad_id))
-            losses = F.cross_entropy(logits, targets, reduction="none")  # (N,)
-            nll[index] += torch.zeros(len(index), dtype=torch.float64).index_add_(0, rows, losses.double()).numpy()
+            logits, targets, rows = answer_logits(model, to_device(collate([examples[i] for i in index], pad_id), device))
+            losses = F.cross_entropy(logits, targets, reduction="none").double().cpu()  # (N,)
+            rows = rows.cpu()
+            nll[index] += torch.zeros(len(index), dtype=torch.float64).index_add_(0, rows, losses).numpy()
             count[index] += np.bincount(rows.numpy(), minlength=len(index))
     return nll, count
 
@@ -134,6 +137,7 @@ def greedy_answers(model, tokenizer, prompts: Sequence[Sequence[int]], max_new_t
             for row, i in enumerate(index):
                 ids[row, width - len(prompts[i]):] = torch.tensor(prompts[i], dtype=torch.long)
                 mask[row, width - len(prompts[i]):] = 1
+            ids, mask = ids.to(device_of(model)), mask.to(device_of(model))
             out = model.generate(input_ids=ids, attention_mask=mask, max_new_tokens=max_new_tokens, do_sample=False,
                                  num_beams=1, eos_token_id=eos_id, pad_token_id=pad_id)
             for row, i in enumerate(index):

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from clear_data.errors import ConfigError
+from clear_models.device import device_of
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,7 @@ def extract_hidden(model, tokenizer, texts: Sequence[str], layers: Sequence[int]
     pad = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0
     was_training = model.training
     model.eval()
+    device = device_of(model)
     try:
         with torch.inference_mode():
             for start in range(0, len(ids), batch_size):
@@ -73,9 +75,10 @@ def extract_hidden(model, tokenizer, texts: Sequence[str], layers: Sequence[int]
                 for row, c in enumerate(chunk):
                     batch[row, :len(c)] = torch.tensor(c, dtype=torch.long)
                     attention[row, :len(c)] = 1
+                batch, attention = batch.to(device), attention.to(device)
                 out = model(input_ids=batch, attention_mask=attention, output_hidden_states=True, use_cache=False,
                             logits_to_keep=1)  # the LM head on one position: the states are all we read
-                stacked = torch.stack([out.hidden_states[i] for i in index], dim=1).float()  # (B, L, T, D)
+                stacked = torch.stack([out.hidden_states[i] for i in index], dim=1).float().cpu()  # (B, L, T, D)
                 for row, c in enumerate(chunk):
                     n, r = len(c), start + row
                     if last_k is None:

@@ -16,6 +16,7 @@ import torch
 
 from clear_data.errors import NoDataError
 from clear_models.data.memory import SceneMemory
+from clear_models.device import device_of
 from clear_models.scheduler.config import SchedulerConfig
 from clear_models.scheduler.data import SchemeLabels
 from clear_models.scheduler.model import AdaptiveScheduler, scheduler_loss
@@ -67,11 +68,13 @@ class SchedulerTask:
     def choose(self, model, memory: SceneMemory) -> np.ndarray:
         was = model.training
         model.eval()
+        device = device_of(model)
         with torch.no_grad():
-            out = [model.choose(torch.from_numpy(memory.states[i:i + 256]).float(), torch.from_numpy(memory.mask[i:i + 256]))
+            out = [model.choose(torch.from_numpy(memory.states[i:i + 256]).to(device).float(),
+                                torch.from_numpy(memory.mask[i:i + 256]).to(device))
                    for i in range(0, len(memory.tokens), 256)]
         model.train(was)
-        return torch.cat(out).numpy()
+        return torch.cat(out).cpu().numpy()
 
     def evaluate(self, model) -> dict[str, float]:
         return choice_figures(self.choose(model, self.held_memory), self.held_labels, self.labels)

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from clear_models.data.memory import SceneMemory
+from clear_models.device import device_of
 from clear_models.metrics import spearman
 from clear_models.scorer.config import ScorerConfig
 from clear_models.scorer.data import ScorerPools
@@ -63,11 +64,13 @@ class ScorerTask:
         was = model.training
         model.eval()
         out = []
+        device = device_of(model)
         with torch.no_grad():
             for i in range(0, len(rows), 64):
                 part = rows[i:i + 64]
-                out.append(model(torch.from_numpy(pools.features[i:i + 64]).float(),
-                                 torch.from_numpy(memory.states[part]).float(), torch.from_numpy(memory.mask[part])))
+                out.append(model(torch.from_numpy(pools.features[i:i + 64]).to(device).float(),
+                                 torch.from_numpy(memory.states[part]).to(device).float(),
+                                 torch.from_numpy(memory.mask[part]).to(device)).float().cpu())
         model.train(was)
         return torch.cat(out).numpy()
 

@@ -21,6 +21,7 @@ import torch
 from safetensors.torch import load_file, load_model, save_file, save_model
 
 from clear_data.tables import write_json
+from clear_data.tables.files import follow_umask
 
 CHECKPOINT = "checkpoint"
 
@@ -72,6 +73,7 @@ def save_checkpoint(run_dir: Path, model: torch.nn.Module, optimizer: torch.opti
     save_file(rng, str(tmp / "rng.safetensors"))
     write_json(tmp / "state.json", {"step": state.step, "epoch": state.epoch, "batches": state.batches,
                                     "task": state.task, "log": state.log, "optimizer": meta})
+    follow_umask(tmp)  # safetensors writes 0600
     if final.exists():
         shutil.rmtree(old, ignore_errors=True)
         final.rename(old)
@@ -108,6 +110,7 @@ def export_model(run_dir: Path, model: torch.nn.Module, config: dict, name: str 
     run_dir.mkdir(parents=True, exist_ok=True)
     tmp = run_dir / f".{name}.safetensors.tmp"
     save_model(model, str(tmp))
+    follow_umask(tmp)  # safetensors writes 0600
     tmp.rename(run_dir / f"{name}.safetensors")
     write_json(run_dir / f"{name}.json", config)
     return run_dir / f"{name}.safetensors"

@@ -5,6 +5,11 @@ brings AdamW with linear warmup and cosine decay, gradient clipping, DDP, the tr
 curves PNG, resume checkpoints and the export. Read it top to bottom: that is the whole of
 training.
 
+Device: ``config.device`` / ``config.dtype`` (:mod:`clear_models.device`). The loop moves the model
+(and, through the task's optional ``to(device)``, what the task keeps beside it, such as a frozen
+encoder) and every batch; the loss and the evaluation run under bf16 autocast when chosen. On CPU
+with float32 nothing is moved or autocast: the same operations as before devices existed.
+
 Determinism: the caller seeds torch before building the task's model; every random draw inside a
 loss goes through ``task.generator``, saved in each checkpoint with torch's global state, and the
 batch sources resume at the exact batch — so on CPU a run stopped at any checkpoint and resumed
@@ -24,6 +29,7 @@ import torch
 from tqdm import tqdm
 
 from clear_data.tables import write_json
+from clear_models.device import to_device
 from clear_models.train.checkpoint import TrainingState, latest_checkpoint, load_checkpoint, save_checkpoint
 from clear_models.train.config import TrainConfig
 from clear_models.train.distributed import Processes, gather, wrap
@@ -72,21 +78,27 @@ def learning_rate(step: int, total: int, config: TrainConfig) -> float:
     return floor + 0.5 * (config.lr - floor) * (1.0 + math.cos(math.pi * min(progress, 1.0)))
 
 
-def _optimizer(model: torch.nn.Module, config: TrainConfig) -> torch.optim.Optimizer:
-    """AdamW; weight decay on matrices only (nanoGPT's split: no decay on biases, norms, embeddings of size 1-D)."""
+def _optimizer(model: torch.nn.Module, config: TrainConfig, device: torch.device) -> torch.optim.Optimizer:
+    """AdamW; weight decay on matrices only (nanoGPT's split: no decay on biases, norms, embeddings of size 1-D).
+    On a GPU the fused kernel (one launch for every parameter, as nanoGPT); on CPU torch's default, unchanged."""
     params = [p for p in model.parameters() if p.requires_grad]
     decay = [p for p in params if p.dim() >= 2]
     rest = [p for p in params if p.dim() < 2]
     groups = [{"params": decay, "weight_decay": config.weight_decay}, {"params": rest, "weight_decay": 0.0}]
-    return torch.optim.AdamW(groups, lr=config.lr, betas=config.betas)
+    fused = {"fused": True} if device.type == "cuda" else {}
+    return torch.optim.AdamW(groups, lr=config.lr, betas=config.betas, **fused)
 
 
 def train(task: Task, config: TrainConfig, run_dir: Path, run: str, processes: Processes = Processes(),
           progress: bool = True) -> TrainResult:
     run_dir = Path(run_dir)
-    model = task.model
+    placement = config.placement.for_rank(processes.local_rank)
+    device = placement.torch_device
+    model = task.model.to(device)
+    if hasattr(task, "to"):
+        task.to(device)
     ddp = wrap(model, processes)
-    optimizer = _optimizer(model, config)
+    optimizer = _optimizer(model, config, device)
     batches = task.batches(processes, config.batch_size)
     steps_per_epoch = len(batches)
     if steps_per_epoch == 0:
@@ -132,7 +144,8 @@ def train(task: Task, config: TrainConfig, run_dir: Path, run: str, processes: P
             lr = learning_rate(step, total, config)
             for group in optimizer.param_groups:
                 group["lr"] = lr
-            loss, terms = task.loss(ddp, batch)
+            with placement.autocast():
+                loss, terms = task.loss(ddp, to_device(batch, device))
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if config.grad_clip > 0:
@@ -160,7 +173,7 @@ def train(task: Task, config: TrainConfig, run_dir: Path, run: str, processes: P
         epoch += 1
         if epoch % config.eval_every_epochs == 0 or epoch == config.epochs:
             ddp.eval()
-            with torch.no_grad():
+            with torch.no_grad(), placement.autocast():
                 log += [row("eval", k, v) for k, v in sorted(task.evaluate(model).items())]
             ddp.train()
         save()

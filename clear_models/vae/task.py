@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from clear_data.trajectory.maneuvers import MANEUVER_NAMES
+from clear_models.device import device_of
 from clear_models.train.batches import ArrayBatches
 from clear_models.train.checkpoint import export_model
 from clear_models.train.distributed import Processes
@@ -44,13 +45,14 @@ class VaeTask:
         errors, predicted, codes = [], [], []
         was_training = model.training
         model.eval()
+        device = device_of(model)
         with torch.no_grad():
             for start in range(0, len(poses), 4096):
-                x = torch.from_numpy(poses[start:start + 4096])
+                x = torch.from_numpy(poses[start:start + 4096]).to(device)
                 recon, logits, mu, _ = model(x)
-                errors.append(position_error(recon, x).numpy())
-                predicted.append(logits.argmax(-1).numpy())
-                codes.append(mu.numpy())
+                errors.append(position_error(recon.float(), x).cpu().numpy())
+                predicted.append(logits.argmax(-1).cpu().numpy())
+                codes.append(mu.float().cpu().numpy())
         model.train(was_training)
         return np.concatenate(errors), np.concatenate(predicted), np.concatenate(codes)
 

@@ -28,6 +28,21 @@ def workers_arg(p) -> None:
     p.add_argument("--workers", type=int, default=1, help="worker processes (one shard each at a time)")
 
 
+def device_args(p, what: str = "the networks") -> None:
+    """``--device`` / ``--dtype`` of every command that runs a network (clear_models.device)."""
+    p.add_argument("--device", default=None, metavar="cpu|cuda|cuda:N",
+                   help=f"where {what} run (default cpu; cuda without a GPU is refused)")
+    p.add_argument("--dtype", default=None, choices=("float32", "bfloat16"),
+                   help="float32 (default; bit-deterministic on CPU) or bfloat16 autocast")
+
+
+def placement(args):
+    """The checked Placement of ``--device`` / ``--dtype`` (a one-line error, exit 2, for a missing GPU)."""
+    from clear_models.device import Placement
+
+    return Placement(args.device or "cpu", args.dtype or "float32")
+
+
 def metric_arg(p, default: str, choices: tuple[str, ...] = ("pdms", "epdms")) -> None:
     p.add_argument("--metric", default=default, metavar="|".join(choices),
                    help="pdms: NAVSIM v1.1 PDMS; epdms: NAVSIM v2 one-stage EPDMS (aliases navsim_v1, navsim_v2)"

@@ -289,13 +289,22 @@ def _add_pools(sub):
                    help="metric(s) to score with (default pdms, from the config file)")
     p.add_argument("--config", type=Path, default=None, help="a pools TOML layered over pipelines/configs/pools.toml")
     p.add_argument("--figures", type=Path, default=None, help="write pools_*.png and per-scene BEV PNGs here")
+    p.add_argument("--device", default=None, metavar="cpu|cuda|cuda:N",
+                   help="clear-decoder: where the decoder runs (default cpu; cuda needs --workers 1)")
     p.set_defaults(func=_pools)
 
 
 def _pools(args) -> int:
     from pipelines.pools import PoolsConfig, run
 
+    if args.device is not None:
+        from clear_data.errors import ConfigError
+        from clear_models.device import check_device
+
+        if check_device(args.device).type == "cuda" and args.workers > 1:
+            raise ConfigError(f"--device {args.device} runs the decoder in this process; use --workers 1")
     config = PoolsConfig.from_toml(args.dataset, args.config, generator=args.generator, checkpoint=args.checkpoint,
+                                   device=args.device,
                                    scenes=args.scenes, roles=args.roles,
                                    workers=args.workers, backend=args.backend, metric=args.metric, figures_dir=args.figures)
     summary = run(config)

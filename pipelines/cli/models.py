@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pipelines.cli.common import dataset_arg, parser, workers_arg
+from pipelines.cli.common import dataset_arg, device_args, parser, placement, workers_arg
 
 
 def _grid(text: str) -> tuple[int, int, int]:
@@ -22,13 +22,18 @@ def _add_features(sub):
     p.add_argument("--encoder", choices=("bev", "vjepa2"), default="bev",
                    help="bev: raster of the tables (the synthetic world's default); vjepa2: frozen video backbone")
     p.add_argument("--checkpoint", type=Path, default=None,
-                   help="vjepa2: local V-JEPA 2 / Drive-JEPA directory (config.json + model.safetensors)")
-    p.add_argument("--frames", type=int, default=4, help="vjepa2: history frames per clip, the current one last")
+                   help="vjepa2: a V-JEPA 2 training checkpoint FILE.pt (its target_encoder; Drive-JEPA's published "
+                        "weights) or a transformers directory (config.json + model*.safetensors)")
+    p.add_argument("--preprocess", choices=("vjepa2", "drive-jepa"), default="vjepa2",
+                   help="vjepa2: square centre crop, 4 frames; drive-jepa: CAM_F0[28:-28] resized to 512x256, 2 frames "
+                        "(needs the .pt checkpoint)")
+    p.add_argument("--frames", type=int, default=None, help="vjepa2: history frames per clip, the current one last "
+                                                             "(default: the preset's)")
     p.add_argument("--stitched", action="store_true", help="vjepa2: the L0-F0-R0 panorama instead of CAM_F0")
     p.add_argument("--pool", type=_grid, default=None, metavar="T,H,W",
                    help="vjepa2: average-pool the token grid to T×H×W tokens (default: keep all)")
     p.add_argument("--batch-size", type=int, default=8, help="vjepa2: clips per forward pass")
-    p.add_argument("--device", default="cpu", help="vjepa2: torch device (cpu, cuda)")
+    device_args(p, "the vjepa2 encoder")
     workers_arg(p)
     p.set_defaults(func=_features)
 
@@ -36,8 +41,10 @@ def _add_features(sub):
 def _features(args) -> int:
     from pipelines.features import FeaturesConfig, run
 
+    where = placement(args)
     summary = run(FeaturesConfig(args.dataset, args.encoder, args.checkpoint, args.frames, args.stitched, args.pool,
-                                 args.batch_size, args.device, args.workers))
+                                 args.batch_size, where.device, args.workers, dtype=where.dtype,
+                                 preprocess=args.preprocess))
     print(summary.render())
     return summary.exit_code
 
@@ -64,6 +71,7 @@ def _add_train(sub):
     p.add_argument("--seed", type=int, default=None, help="seed of weights, batches and noise (default: from the config)")
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (rerun resumes)")
     p.add_argument("--restart", action="store_true", help="discard the run's checkpoints and start it over")
+    device_args(p, "the model and its batches")
     p.set_defaults(func=_train)
 
 
@@ -74,9 +82,10 @@ def _train(args) -> int:
         from clear_data.errors import ConfigError
 
         raise ConfigError(f"--base is for `train llm`, not {args.model}")
+    placement(args)  # refuse a missing GPU before any data is read
     overrides = {"model": {"preset": args.preset, "base": str(args.base.resolve()) if args.base is not None else None},
                  "train": {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
-                           "max_steps": args.max_steps}}
+                           "max_steps": args.max_steps, "device": args.device, "dtype": args.dtype}}
     settings = load_settings(args.model, args.config, overrides)
     summary = run(TrainJob(args.dataset, args.model, args.run, settings, args.restart))
     if summary.main:
@@ -97,14 +106,16 @@ def _add_llm_features(sub):
     p.add_argument("--last-k", type=int, default=8, help="keep the last K prompt tokens")
     p.add_argument("--batch-size", type=int, default=8, help="prompts per forward pass")
     p.add_argument("--max-length", type=int, default=1024, help="prompt tokens kept (cut from the front)")
+    device_args(p, "the LLM")
     p.set_defaults(func=_llm_features)
 
 
 def _llm_features(args) -> int:
     from pipelines.llm_features import LlmFeaturesConfig, run
 
+    where = placement(args)
     summary = run(LlmFeaturesConfig(args.dataset, args.checkpoint, tuple(args.layers), args.last_k, args.batch_size,
-                                    args.max_length))
+                                    args.max_length, device=where.device, dtype=where.dtype))
     print(summary.render())
     return summary.exit_code
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipelines.cli.common import dataset_arg, parser, workers_arg
+from pipelines.cli.common import dataset_arg, device_args, parser, placement, workers_arg
 
 
 def _add_plan(sub):
@@ -25,6 +25,7 @@ def _add_plan(sub):
     p.add_argument("--n", type=int, default=None, help="fixed N (with --alpha)")
     p.add_argument("--seed", type=int, default=0, help="seed of the decoder's noise per scene")
     p.add_argument("--batch-size", type=int, default=64, help="scenes per forward pass")
+    device_args(p, "the scheduler, decoder and scorer")
     p.set_defaults(func=_plan)
 
 
@@ -32,8 +33,9 @@ def _plan(args) -> int:
     from pipelines.plan import PlanConfig, run
 
     role = None if args.role == "all" else args.role
+    where = placement(args)
     summary = run(PlanConfig(args.dataset, args.out, args.split, role, args.decoder, args.scheduler, args.scorer,
-                             args.alpha, args.n, args.seed, args.batch_size))
+                             args.alpha, args.n, args.seed, args.batch_size, where.device, where.dtype))
     print(summary.render())
     return 0
 
