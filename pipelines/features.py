@@ -34,23 +34,29 @@ from clear_data.tables import Dataset, digest_json
 class FeaturesConfig:
     dataset: Path
     encoder: str = "bev"  # bev | vjepa2
-    checkpoint: Path | None = None  # vjepa2: a local V-JEPA 2 directory (config.json + model.safetensors)
-    frames: int = 4  # vjepa2: history frames per clip (the current one last)
+    checkpoint: Path | None = None  # vjepa2: a V-JEPA 2 training checkpoint (.pt) or transformers directory
+    frames: int | None = None  # vjepa2: history frames per clip, the current one last (None: the preset's)
     stitched: bool = False  # vjepa2: the L0-F0-R0 panorama instead of CAM_F0
     pool: tuple[int, int, int] | None = None  # vjepa2: average-pool the (t, h, w) token grid to this size
     batch_size: int = 8  # vjepa2: clips per forward pass
-    device: str = "cpu"
+    device: str = "cpu"  # vjepa2: cpu | cuda | cuda:N (clear_models.device)
     workers: int = 1  # bev: processes, one log each at a time
     bev: BevConfig = field(default_factory=BevConfig)
     progress: bool = True
+    dtype: str = "float32"  # vjepa2: the encoder's weights and inputs (bfloat16 halves the memory)
+    preprocess: str = "vjepa2"  # vjepa2: the preset (clear_models.features.vjepa2.PRESETS): vjepa2 | drive-jepa
 
     def __post_init__(self) -> None:
         stage = features_stage(self.encoder)  # checks the name
+        from clear_models.features.vjepa2 import preset
+
+        if self.frames is None:
+            object.__setattr__(self, "frames", preset(self.preprocess).frames)
         if self.encoder == "vjepa2":
             if self.checkpoint is None:
-                raise ConfigError("--encoder vjepa2 needs --checkpoint DIR (a local V-JEPA 2 / Drive-JEPA directory)")
-            if not Path(self.checkpoint).is_dir():
-                raise ConfigError(f"--checkpoint {self.checkpoint}: not a directory")
+                raise ConfigError("--encoder vjepa2 needs --checkpoint FILE.pt or DIR (a V-JEPA 2 / Drive-JEPA checkpoint)")
+            if not Path(self.checkpoint).exists():
+                raise ConfigError(f"--checkpoint {self.checkpoint}: no such file or directory")
             if self.workers != 1:
                 raise ConfigError(f"{stage.name} runs in one process (torch uses the cores); got --workers {self.workers}")
         elif self.checkpoint is not None:
@@ -147,10 +153,15 @@ def run(config: FeaturesConfig) -> FeaturesSummary:
     else:
         from clear_models.features.vjepa2 import VJepa2Encoder
 
-        encoder = VJepa2Encoder(config.checkpoint, config.device, squash=config.stitched, pool=config.pool)
+        encoder = VJepa2Encoder(config.checkpoint, config.device, squash=config.stitched, pool=config.pool,
+                                dtype=config.dtype, preprocess=config.preprocess)
         checkpoint = encoder.hash
         settings = {"encoder": "vjepa2", "checkpoint": checkpoint, "frames": config.frames, "stitched": config.stitched,
                     "pool": config.pool}
+        if config.dtype != "float32":  # float32 shards made before dtypes existed stay current
+            settings["dtype"] = config.dtype
+        if config.preprocess != "vjepa2":  # likewise the square preset's
+            settings["preprocess"] = config.preprocess
     shards = sorted(logs)
     inputs, blocked = plan_inputs(shards, lambda s: {**dataset.upstream(INGEST.name, s, INGEST.command),
                                                      "config": digest_json(settings), "code": __version__})
