@@ -78,6 +78,8 @@ def train_llm(job, dataset: Dataset, processes: Processes, logs: dict) -> tuple[
     corpus = load_qa_corpus(dataset, config.view, logs["logs"], logs["validation_logs"], config.imported,
                             config.max_train_scenes)
     model, tokenizer, origin = model_and_tokenizer(config, corpus, job.run_dir, job.train.seed, processes.is_main)
+    if config.gradient_checkpointing:  # activations recomputed in backward: a real-size model's memory on a GPU
+        model.gradient_checkpointing_enable()
     task = LlmTask(model, tokenizer, corpus, templates, config, job.train.seed, origin)
     sizes = describe(model)
     lengths = sorted(len(e) for e in task.examples)

@@ -140,5 +140,7 @@ def test_checkpoint_round_trip_text_and_vl(tokenizer, tmp_path):
     with torch.no_grad():
         expected = vl(input_ids=ids).logits
         assert torch.allclose(text_tower(input_ids=ids).logits, expected, atol=1e-5)
-    with pytest.raises(Exception, match="config.json"):
+    from clear_data.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="config.json"):
         load_base(tmp_path / "missing")

@@ -321,3 +321,41 @@ def test_llm_features_rows_for_every_scene_deterministic_and_streamed(trained, t
     assert hashes == {model_hash(model)} != {record["hash"]}  # a new checkpoint redoes every shard
     markers = dataset.markers("llm_features")
     assert markers and all(m.inputs["checkpoint"] == model_hash(model) for m in markers)
+
+
+def test_pretrained_qwen_recipe_on_the_multimodal_layout(qa_dataset, tokenizer, tmp_path, capsys):
+    """`train llm --base` on a tiny Qwen3_5ForConditionalGeneration checkpoint: the pretrained recipe's defaults,
+    the non-thinking prefix, a bf16 export, and an unfinished run named as such by llm-features."""
+    from safetensors import safe_open
+    from transformers import Qwen3_5Config, Qwen3_5ForConditionalGeneration, Qwen3_5VisionConfig
+
+    from clear_models.llm.tokenizer import NO_THINK
+
+    text = build_model("tiny", tokenizer, seed=3).config
+    vision = Qwen3_5VisionConfig(depth=1, hidden_size=32, intermediate_size=64, num_heads=2, out_hidden_size=128,
+                                 num_position_embeddings=16)
+    vl = Qwen3_5ForConditionalGeneration(Qwen3_5Config(text_config=text.to_dict(), vision_config=vision.to_dict(),
+                                                       tie_word_embeddings=True))
+    vl.save_pretrained(str(tmp_path / "qwen"))
+    tokenizer.save_pretrained(str(tmp_path / "qwen"))
+    quick = tmp_path / "quick.toml"
+    quick.write_text(QUICK)
+    args = ["train", "llm", "--dataset", str(qa_dataset.root), "--base", str(tmp_path / "qwen"), "--epochs", "1",
+            "--batch-size", "2", "--config", str(quick), "--name", "pretrained"]
+    assert cli(args + ["--max-steps", "1"]) == 0
+    run = qa_dataset.root / "models" / "llm" / "pretrained"
+    features = ["llm-features", "--dataset", str(qa_dataset.root), "--checkpoint", str(run)]
+    capsys.readouterr()
+    assert cli(features) == 2
+    err = capsys.readouterr().err
+    assert f"--checkpoint {run}: run not finished" in err and "--base" not in err
+    settings = json.loads((run / "run.json").read_text())["settings"]
+    assert settings["train"]["lr"] == 2e-5 and settings["model"]["no_think"] is True  # not the tiny model's 0.002
+    assert cli(args) == 0
+    with safe_open(str(run / "model.safetensors"), "pt") as f:
+        assert {f.get_tensor(k).dtype for k in f.keys()} == {torch.bfloat16}
+    record = json.loads((run / "llm.json").read_text())
+    assert record["config"]["export_dtype"] == "bfloat16" and record["config"]["no_think"] is True
+    assert cli(features) == 0
+    row = qa_dataset.read("llm_features").slice(0, 1).to_pylist()[0]
+    assert row["prompt"].endswith("<|im_start|>assistant\n" + NO_THINK) and row["model_hash"] == record["hash"]

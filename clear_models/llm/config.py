@@ -33,6 +33,9 @@ class LlmConfig:
     type_repeats: tuple[tuple[str, int], ...] = ()  # (question type, n): its training rows seen n times per epoch
     eval_per_type: int = 64  # held-out questions per type in each evaluation (0: all)
     eval_batch_size: int = 32
+    no_think: bool = False  # the assistant turn opens with Qwen 3.5's empty think block (its non-thinking template)
+    export_dtype: str = "float32"  # float32 | bfloat16: the exported weights (a --base run: bfloat16, as upstream)
+    gradient_checkpointing: bool = False  # recompute activations in backward (a real-size model on a GPU)
 
     def __post_init__(self) -> None:
         if self.base is None and self.preset not in PRESETS:
@@ -46,6 +49,8 @@ class LlmConfig:
         if any(t not in QA_TYPES or not isinstance(n, int) or n < 1 for t, n in self.type_repeats):
             raise ConfigError(f"llm: type_repeats maps question types ({', '.join(QA_TYPES)}) to integers >= 1, got "
                               f"{dict(self.type_repeats)}")
+        if self.export_dtype not in ("float32", "bfloat16"):
+            raise ConfigError(f"llm: export_dtype is float32 or bfloat16, got {self.export_dtype!r}")
         if self.eval_per_type < 0 or self.max_train_scenes < 0:
             raise ConfigError(f"llm: eval_per_type and max_train_scenes must be >= 0, got {self.eval_per_type}, "
                               f"{self.max_train_scenes}")
@@ -58,7 +63,8 @@ class LlmConfig:
 def from_settings(settings: dict) -> LlmConfig:
     """``[model]``, ``[data]``, ``[eval]`` of a train_llm settings dict → :class:`LlmConfig`."""
     model, data, evaluation = (dict(settings.get(k, {})) for k in ("model", "data", "eval"))
-    known_model = {"preset", "base", "vocab_size", "system", "max_length"}
+    known_model = {"preset", "base", "vocab_size", "system", "max_length", "no_think", "export_dtype",
+                   "gradient_checkpointing"}
     known_data = {"imported", "max_train_scenes", "bucket_tokens", "share_prompt", "balance_floor",
                   "balance_max_repeat", "type_repeats", "header", "objects_behind", "max_objects", "templates"}  # templates: read by the job
     known_eval = {"per_type", "batch_size"}
@@ -74,4 +80,5 @@ def from_settings(settings: dict) -> LlmConfig:
                      data.get("max_train_scenes", 0), data.get("bucket_tokens", 8),
                      data.get("share_prompt", False), data.get("balance_floor", 0.0), data.get("balance_max_repeat", 4),
                      tuple(sorted(dict(data.get("type_repeats", {})).items())), evaluation.get("per_type", 64),
-                     evaluation.get("batch_size", 32))
+                     evaluation.get("batch_size", 32), model.get("no_think", False),
+                     model.get("export_dtype", "float32"), model.get("gradient_checkpointing", False))

@@ -43,25 +43,30 @@ class SceneReader:
     hash: str  # model_hash of the weights as loaded
     view: PromptView = field(default_factory=PromptView)
     system: bool = True
+    no_think: bool = False  # the run was trained after Qwen 3.5's empty think block (a --base run)
 
     def text(self, prompt: str) -> str:
-        return chat_prefix(view_prompt(prompt, self.view), None, SYSTEM if self.system else None)
+        return chat_prefix(view_prompt(prompt, self.view), None, SYSTEM if self.system else None, self.no_think)
 
     def settings(self) -> dict:
-        return {"model_hash": self.hash, "view": asdict(self.view), "system": self.system}
+        out = {"model_hash": self.hash, "view": asdict(self.view), "system": self.system}
+        return {**out, "no_think": True} if self.no_think else out  # earlier shards stay current
 
 
-def load_reader(directory: Path) -> SceneReader:
-    """The checkpoint in ``directory`` (its weights hashed as loaded) and its reading settings."""
+def load_reader(directory: Path, device: str = "cpu", dtype: str = "float32") -> SceneReader:
+    """The checkpoint in ``directory`` (its weights hashed as loaded, in ``dtype``) on ``device``, and its
+    reading settings."""
+    from clear_models.device import DTYPES, check_device
     from clear_models.llm.model import load_base, model_hash
 
-    model, tokenizer = load_base(Path(directory))
-    model.eval()
+    model, tokenizer = load_base(Path(directory), DTYPES[dtype], flag="--checkpoint")
+    model = model.to(check_device(device)).eval()
     path = Path(directory) / LLM_FILE
     if not path.is_file():
         return SceneReader(model, tokenizer, model_hash(model))
     config = json.loads(path.read_text())["config"]
-    return SceneReader(model, tokenizer, model_hash(model), PromptView(**config["view"]), bool(config["system"]))
+    return SceneReader(model, tokenizer, model_hash(model), PromptView(**config["view"]), bool(config["system"]),
+                       bool(config.get("no_think", False)))
 
 
 def llm_features_table(tokens: list[str], log_name: str, texts: list[str], hidden: HiddenStates, model_hash: str) -> pa.Table:

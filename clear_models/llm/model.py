@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 
 from clear_data.errors import ConfigError
+from clear_data.tables.files import follow_umask
 from clear_models.llm.tokenizer import load_tokenizer, special_ids
 from clear_models.train.checkpoint import model_hash
 
@@ -86,29 +87,34 @@ def build_model(spec: QwenPreset | str, tokenizer, seed: int = 0):
         return Qwen3_5ForCausalLM(config)
 
 
-def _model_type(directory: Path) -> str:
+def _model_type(directory: Path, flag: str = "--base") -> str:
+    """The checkpoint's ``model_type``; a `train llm` run that has not exported yet is named as such (its
+    directory holds run.json and checkpoint/, not config.json), whichever option pointed at it."""
     path = directory / "config.json"
     if not path.is_file():
-        raise ConfigError(f"--base {directory}: no config.json (expected a transformers checkpoint directory)")
+        if (directory / "run.json").is_file() or (directory / "checkpoint").is_dir():
+            raise ConfigError(f"{flag} {directory}: run not finished (no exported model yet); rerun "
+                              "`clear-data train llm` with the same --name to complete it")
+        raise ConfigError(f"{flag} {directory}: no config.json (expected a transformers checkpoint directory)")
     try:
         return json.loads(path.read_text()).get("model_type", "")
     except json.JSONDecodeError as exc:
-        raise ConfigError(f"--base {directory}/config.json: not valid JSON ({exc.msg})") from None
+        raise ConfigError(f"{flag} {directory}/config.json: not valid JSON ({exc.msg})") from None
 
 
-def load_model(directory: Path, dtype: torch.dtype = torch.float32):
+def load_model(directory: Path, dtype: torch.dtype = torch.float32, flag: str = "--base"):
     """A checkpoint's causal LM: Qwen 3.5 text or VL (its text tower), else any ``AutoModelForCausalLM``."""
     from transformers import AutoModelForCausalLM, Qwen3_5ForCausalLM
 
     directory = Path(directory)
-    kind = _model_type(directory)
+    kind = _model_type(directory, flag)
     cls = Qwen3_5ForCausalLM if kind in ("qwen3_5", "qwen3_5_text") else AutoModelForCausalLM
     return cls.from_pretrained(str(directory), dtype=dtype, local_files_only=True)
 
 
-def load_base(directory: Path, dtype: torch.dtype = torch.float32):
-    """(model, tokenizer) of a local checkpoint directory (``--base DIR``)."""
-    model = load_model(directory, dtype)
+def load_base(directory: Path, dtype: torch.dtype = torch.float32, flag: str = "--base"):
+    """(model, tokenizer) of a local checkpoint directory (``--base DIR``; ``flag`` names the option in errors)."""
+    model = load_model(directory, dtype, flag)
     return model, load_tokenizer(directory)
 
 
@@ -118,6 +124,7 @@ def save_model(model, tokenizer, directory: Path) -> Path:
     directory.mkdir(parents=True, exist_ok=True)
     model.save_pretrained(str(directory))
     tokenizer.save_pretrained(str(directory))
+    follow_umask(directory)  # safetensors writes the weight files 0600
     return directory
 
 

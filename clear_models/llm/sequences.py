@@ -56,9 +56,10 @@ def encode_example(tokenizer, prompt: str, question: str, answer: str, max_lengt
 
 
 def encode_examples(tokenizer, prompts: Sequence[str], questions: Sequence[str], answers: Sequence[str],
-                    max_length: int = 1024, system: str | None = SYSTEM) -> list[Example]:
+                    max_length: int = 1024, system: str | None = SYSTEM, no_think: bool = False) -> list[Example]:
     """:func:`encode_example` of many pairs, tokenised in two batched calls (the same ids, much faster)."""
-    prefixes = tokenizer([chat_prefix(p, q, system) for p, q in zip(prompts, questions)], add_special_tokens=False)
+    prefixes = tokenizer([chat_prefix(p, q, system, no_think) for p, q in zip(prompts, questions)],
+                         add_special_tokens=False)
     completions = tokenizer([chat_completion(a) for a in answers], add_special_tokens=False)
     return [_example(prefix, completion, max_length)
             for prefix, completion in zip(prefixes["input_ids"], completions["input_ids"])]

@@ -114,7 +114,8 @@ def prompt_units(examples: list[Example], prompts: list[str]) -> list[list[int]]
 
 def encode(tokenizer, items: list[QaItem], config: LlmConfig) -> list[Example]:
     return encode_examples(tokenizer, [it.prompt for it in items], [it.question for it in items],
-                           [it.answer for it in items], config.max_length, SYSTEM if config.system else None)
+                           [it.answer for it in items], config.max_length, SYSTEM if config.system else None,
+                           config.no_think)
 
 
 class LlmTask:
@@ -152,7 +153,7 @@ class LlmTask:
         return F.cross_entropy(logits, targets), {}
 
     def prompt_ids(self, item: QaItem) -> list[int]:
-        text = chat_prefix(item.prompt, item.question, SYSTEM if self.config.system else None)
+        text = chat_prefix(item.prompt, item.question, SYSTEM if self.config.system else None, self.config.no_think)
         ids = self.tokenizer(text, add_special_tokens=False)["input_ids"]
         return ids[-(self.config.max_length - self.max_new_tokens.get(item.qa_type, 64)):]
 
@@ -176,8 +177,14 @@ class LlmTask:
     def export(self, run_dir: Path) -> None:
         """The fine-tuned model and its tokenizer as one directory ``load_base`` reads (the run directory),
         and ``llm.json``: the model hash, where it started from, the settings (prompt view, system turn)."""
-        save_model(self.model, self.tokenizer, run_dir)
-        write_json(Path(run_dir) / LLM_FILE, {"model": "llm", "hash": model_hash(self.model), "origin": self.origin,
+        exported = self.model
+        if self.config.export_dtype != "float32":  # a copy: the trained float32 weights stay as they are
+            import copy
+
+            exported = copy.deepcopy(self.model).to(dtype=getattr(torch, self.config.export_dtype))
+        save_model(exported, self.tokenizer, run_dir)
+        as_read = exported.float()  # the hash of the weights as `llm-features` loads them (float32; exact from bf16)
+        write_json(Path(run_dir) / LLM_FILE, {"model": "llm", "hash": model_hash(as_read), "origin": self.origin,
                                               "config": self.config.record(), "prompt_version": PROMPT_VERSION,
                                               "shared_prompt": self.units is not None,
                                               "describe": describe(self.model)})

@@ -23,7 +23,12 @@ QWEN_SPLIT = (r"(?i:'s|'t|'re|'ve|'m|'ll|'d)|[^\r\n\p{L}\p{N}]?\p{L}+|\p{N}| ?[^
               r"|\s+(?!\S)|\s+")
 
 
-def chat_prefix(prompt: str, question: str | None = None, system: str | None = SYSTEM) -> str:
+# Qwen 3.5's own chat template, non-thinking mode (its default for a served chat): the assistant's turn opens
+# with an empty reasoning block. A pretrained model reads and answers after it; the tiny presets never saw it.
+NO_THINK = "<think>\n\n</think>\n\n"
+
+
+def chat_prefix(prompt: str, question: str | None = None, system: str | None = SYSTEM, no_think: bool = False) -> str:
     """ChatML up to the assistant's turn: the scene prompt, then the question (if any).
 
     With ``question=None`` this is the hidden-state text of a scene: its last tokens
@@ -32,7 +37,7 @@ def chat_prefix(prompt: str, question: str | None = None, system: str | None = S
     """
     user = prompt if question is None else f"{prompt}\n\n{question}"
     head = f"{IM_START}system\n{system}{IM_END}\n" if system else ""
-    return f"{head}{IM_START}user\n{user}{IM_END}\n{IM_START}assistant\n"
+    return f"{head}{IM_START}user\n{user}{IM_END}\n{IM_START}assistant\n" + (NO_THINK if no_think else "")
 
 
 def chat_completion(answer: str) -> str:
