@@ -167,7 +167,7 @@ def test_decoder_job_logs_its_loss_reports_every_alpha_and_draws_figure2(model_d
     assert metrics["heldout_constant_velocity_ade_m"] > 0
     assert (run / "figure2.png").stat().st_size > 10_000 and len(list((run / "figure2").glob("eval_*.npz"))) == 2
     meta = json.loads((run / "model.json").read_text())
-    assert meta["features"]["encoder"] == "bev" and meta["drift"]["target"] == "paper"
+    assert meta["features"]["encoder"] == "bev" and meta["drift"]["target"] == "field"
 
 
 def test_a_stopped_and_resumed_decoder_run_ends_with_the_fixture_runs_weights(model_dataset, tmp_path):

@@ -65,8 +65,9 @@ def test_a_changed_log_redoes_exactly_what_depends_on_it(world, tmp_path, capsys
 
 
 def test_a_changed_log_retracts_every_stage_built_from_it_however_deep(world, pipeline_dataset, tmp_path):
-    """ingest → metric caches → positives → pools of that log, and the dataset-wide vocabulary and PCA with
-    every log's positives and pools built from them; the other logs' metric caches stay."""
+    """A generative log (what the vocabulary and PCA are fitted on): ingest → metric caches → positives → pools of
+    that log, and the vocabulary and PCA with every log's positives and pools built from them; the other logs'
+    metric caches and the split (it reads log names only) stay."""
     from clear_data.navsim.stage import log_shards
     from pipelines.ingest import IngestConfig
     from pipelines.ingest import run as ingest
@@ -75,7 +76,7 @@ def test_a_changed_log_retracts_every_stage_built_from_it_however_deep(world, pi
     logs = sorted(log_shards(dataset))
     source = tmp_path / "logs" / "synthetic"
     shutil.copytree(world / "navsim_logs" / "synthetic", source)
-    victim = source / f"{logs[1]}.pkl"
+    victim = source / f"{logs[0]}.pkl"  # TEST_ROLES: log 0 is the generative one
     frames = _frames(victim)
     frames[-1]["anns"]["gt_boxes"][:, 0] += 0.25
     victim.write_bytes(pickle.dumps(frames))
@@ -83,10 +84,10 @@ def test_a_changed_log_retracts_every_stage_built_from_it_however_deep(world, pi
     stages = {k.split("/")[0] for k in before}
     assert {"vocabulary", "pca", "positives", "pools_drift-pca", "metric_cache_v1", "metric_cache_v2"} <= stages
     summary = ingest(IngestConfig(source.parent, world / "maps", dataset.root, add=True, progress=False))
-    assert [r.shard for r in summary.logs.done] == [logs[1]] and summary.logs.count("skipped") == 2
+    assert [r.shard for r in summary.logs.done] == [logs[0]] and summary.logs.count("skipped") == 2
     kept = {m.key for m in dataset.markers()}
-    expected = ({k for k in before if k.split("/")[0] in ("ingest", "ingest_maps")}
-                | {f"metric_cache_v{v}/{log}" for v in (1, 2) for log in logs if log != logs[1]})
+    expected = ({k for k in before if k.split("/")[0] in ("ingest", "ingest_maps", "split")}
+                | {f"metric_cache_v{v}/{log}" for v in (1, 2) for log in logs if log != logs[0]})
     assert kept == expected, sorted(before - kept)
     assert table_files(dataset) == committed_files(dataset)  # no file of a retracted shard is left in the table folders
     assert dataset.valid_markers() == dataset.markers()

@@ -84,7 +84,7 @@ def planned(model_dataset, tmp_path_factory):
     visual = root / "visual.toml"
     visual.write_text('[data]\nmemory = "visual"\nn = 8\n')
     tiny = ["--dataset", str(root), "--preset", "tiny", "--epochs", "2", "--config", str(visual)]
-    assert cli(["train", "scheduler", *tiny, "--batch-size", "16"]) == 0
+    assert cli(["train", "scheduler", *tiny, "--batch-size", "8"]) == 0
     assert cli(["train", "scorer", *tiny, "--batch-size", "8"]) == 0
     assert cli(["train", "scorer", *tiny, "--batch-size", "8", "--name", "visual"]) == 0
     out = root / "plans"
@@ -134,7 +134,7 @@ def test_planner_is_deterministic(planned, tmp_path):
     assert (planned / "models" / "scheduler" / "default" / "k_opt_confusion.png").is_file()
 
 
-@pytest.mark.parametrize("model, batch", [("scheduler", "16"), ("scorer", "8")])
+@pytest.mark.parametrize("model, batch", [("scheduler", "8"), ("scorer", "8")])
 def test_a_stopped_and_resumed_run_ends_with_the_fixture_runs_weights(planned, tmp_path, model, batch):
     """The fixture's settings, stopped mid-epoch 2 and resumed: the weights of the uninterrupted run, byte for byte."""
     root = tmp_path / "ds"

@@ -32,8 +32,9 @@ class DecoderConfig:
 
 @dataclass(frozen=True)
 class DriftConfig:
-    target: str = "paper"  # see TARGETS; picked by measurement: with R_i the plain mean of the other codes, "drifting"
-    # has no fixed point (each step widens the spread by 1/(N−1)) and diverged on the 1,512-scene world (README)
+    target: str = "field"  # see TARGETS; picked by measurement on the validation logs of a 3,024-scene world: "field"
+    # halves the paper-literal target's min-ADE at every α and alone stays below constant velocity (README); "drifting"
+    # (plain-mean R) has no fixed point and diverged
     temperature: float = 1.0  # soft assignment to positives: softmax(−‖z_i − V_pos‖² / temperature), latent units
     field_temperature: float = 0.3  # "field": kernel width as a fraction of the scene's candidate-to-target distance
     drift_weight: float = 1.0
