@@ -36,7 +36,7 @@ class DriftConfig:
     # halves the paper-literal target's min-ADE at every α and alone stays below constant velocity (README); "drifting"
     # (plain-mean R) has no fixed point and diverged
     temperature: float = 1.0  # soft assignment to positives: softmax(−‖z_i − V_pos‖² / temperature), latent units
-    field_temperature: float = 0.3  # "field": kernel width as a fraction of the scene's candidate-to-target distance
+    field_temperature: float = 0.5  # "field": kernel width as a fraction of the scene's mean positive-to-expert distance
     drift_weight: float = 1.0
     wta_weight: float = 1.0  # the WTA term is α · min_i ‖τ_i − τ_GT‖₁ (m per waypoint, heading × 10 m/rad)
     candidates: int = 16  # N per scene per training step

@@ -61,8 +61,9 @@ def drift_field(z: torch.Tensor, positives: torch.Tensor, mask: torch.Tensor, ex
                 alpha: torch.Tensor, temperature: float) -> torch.Tensor:
     """z (B, N, Z), positives (B, P, Z), mask (B, P), expert (B, Z), α (B,) → V (B, N, Z), without gradient.
 
-    The kernel is exp(−‖·‖ / τ) with τ = ``temperature`` × the scene's mean candidate-to-target distance
-    (the codes' own scale, so one setting serves any VAE). A scene without positives has V_GT as its one target.
+    The kernel is exp(−‖·‖ / τ) with τ = ``temperature`` × the scene's mean positive-to-expert code distance
+    (the codes' own scale, so one setting serves any VAE; the batch's mean for a scene without positives, whose one
+    target is V_GT). The other candidates' kernel is scaled by P / N, so both sets carry the same mass.
     """
     z = z.detach()
     b, n, _ = z.shape
@@ -76,11 +77,19 @@ def drift_field(z: torch.Tensor, positives: torch.Tensor, mask: torch.Tensor, ex
     to_targets = torch.cdist(z, targets)  # (B, N, P)
     to_others = torch.cdist(z, z)  # (B, N, N)
     pairs = valid[:, None, :].expand_as(to_targets)
-    scale = (to_targets * pairs).sum(dim=(1, 2)) / pairs.sum(dim=(1, 2)).clamp(min=1)  # (B,)
+    # the kernel's width from the scene's own positives (how far they lie from the expert), not from the
+    # candidates: a width that grew with the candidates' spread would let them run away together
+    spread = torch.linalg.vector_norm(positives - expert[:, None, :], dim=-1)  # (B, P)
+    scale = (spread * mask).sum(dim=1) / mask.sum(dim=1).clamp(min=1)  # (B,)
+    fallback = scale[has].mean() if has.any() else torch.ones((), device=z.device)
+    scale = torch.where(has & (scale > 0), scale, fallback)
     tau = (temperature * scale).clamp(min=1e-6)[:, None, None]
+    # equal mass: the N − 1 other candidates weigh as much in all as the P targets (exact at N = P), so a pool with
+    # more candidates than positives does not push itself apart
+    balance = torch.log(valid.sum(dim=1).float() / n)[:, None, None]  # (B, 1, 1)
     self_mask = torch.eye(n, dtype=torch.bool, device=z.device)[None]
     logits = torch.cat([(-to_targets / tau).masked_fill(~pairs, float("-inf")),
-                        (-to_others / tau).masked_fill(self_mask, float("-inf"))], dim=-1)  # (B, N, P + N)
+                        (-to_others / tau + balance).masked_fill(self_mask, float("-inf"))], dim=-1)  # (B, N, P + N)
     weights = torch.softmax(logits, dim=-1)
     w_pos, w_neg = weights[..., :targets.shape[1]], weights[..., targets.shape[1]:]  # (B, N, P), (B, N, N)
     attract = w_pos @ targets - w_pos.sum(dim=-1, keepdim=True) * z
