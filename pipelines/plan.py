@@ -145,7 +145,7 @@ class Chain:
             trained[name] = check_split(run_dir, splits)["logs"]
             upstream[name] = weights_sha256(run_dir)
             if name != "decoder":
-                check_upstream(run_dir, "decoder", self.decoder)
+                check_upstream(run_dir, "decoder", self.decoder, upstream["decoder"])
                 upstream.update({k: v for k, v in read_run(run_dir)["upstream"].items() if k == "llm"})
         upstream.update(read_run(self.decoder)["upstream"])  # the VAE it was trained with
         return {"upstream": dict(sorted(upstream.items())), "trained_logs": trained}

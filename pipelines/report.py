@@ -37,7 +37,7 @@ from clear_data.evaluation.bootstrap import interval, log_draws, replicates
 from clear_data.evaluation.submission import write_submission
 from clear_data.splits import read_splits, scene_logs
 from clear_data.tables import Dataset, atomic_write_bytes, write_json
-from clear_models.scheduler.data import load_scheme_labels
+from clear_models.scheduler.data import SchemeLabels, load_scheme_labels
 from clear_models.train.checkpoint import run_directory
 from pipelines import evaluate, plan
 
@@ -99,10 +99,9 @@ def metrics_of(dataset: Dataset) -> list[str]:
     return ["pdms"] + (["epdms"] if dataset.has_table("metric_cache_v2") else [])
 
 
-def fixed_scheme(dataset: Dataset) -> tuple[float, int, bool]:
-    """(α, N, is the paper's) of rows (a) and (b): (0.5, 64) when the pools' grid has it, else the grid's scheme
-    nearest to it (N first, then α)."""
-    labels = load_scheme_labels(dataset, ORACLE)
+def fixed_scheme(labels: SchemeLabels) -> tuple[float, int, bool]:
+    """(α, N, is the paper's) of rows (a) and (b): (0.5, 64) when the pools' grid (``labels``' schemes) has it, else
+    the grid's scheme nearest to it (N first, then α)."""
     grid = list(zip(labels.alphas.tolist(), labels.sizes.tolist()))
     if PAPER_FIXED in grid:
         return *PAPER_FIXED, True
@@ -119,7 +118,8 @@ def run(config: ReportConfig) -> Path:
     log_of = scene_logs(dataset)
     tokens = sorted(t for t, log in log_of.items() if log in set(logs))
     metrics = metrics_of(dataset)
-    alpha, n, paper = fixed_scheme(dataset)
+    labels = load_scheme_labels(dataset, ORACLE)
+    alpha, n, paper = fixed_scheme(labels)
     fixed = f"α={alpha:g} N={n}"
 
     def score(name: str, path: Path, **extra) -> Row:
@@ -144,7 +144,6 @@ def run(config: ReportConfig) -> Path:
         latency[name], plans[name[:3]] = summary.latency, path
         rows.append(score(name, path, mean_n=summary.mean_n))
     chosen = pq.read_table(plan.sidecar(plans["(c)"], "plan"), columns=["scene_token", "scheme_id"])
-    labels = load_scheme_labels(dataset, ORACLE)
     fixed_id = labels.scheme(alpha, n)
     bounds = {"expert": (baselines.expert_submission(dataset, tokens), None),
               "PDM-Closed": (baselines.pdm_closed_submission(dataset, tokens), None),

@@ -45,10 +45,11 @@ def check_split(run_dir: Path, splits) -> dict:
     return data
 
 
-def check_upstream(run_dir: Path, model: str, producer_dir: Path) -> None:
-    """Refuse ``run_dir`` unless its ``upstream[model]`` is the sha256 of the weights in ``producer_dir``."""
+def check_upstream(run_dir: Path, model: str, producer_dir: Path, actual: str | None = None) -> None:
+    """Refuse ``run_dir`` unless its ``upstream[model]`` is the sha256 of the weights in ``producer_dir`` (``actual``,
+    when the caller has hashed them already)."""
     recorded = read_run(run_dir).get("upstream", {}).get(model)
-    actual = weights_sha256(producer_dir)
+    actual = actual or weights_sha256(producer_dir)
     if recorded != actual:
         was = f"{recorded[:12]}…" if recorded else "no " + model
         raise ConfigError(f"{run_dir}: trained with {model} {was}, but {producer_dir} holds {actual[:12]}…; retrain it "
